@@ -1,0 +1,13 @@
+"""The frozen flow decoder ``G(s, z)`` and action-to-noise inversion.
+
+Public API (a contract other modules and external checks rely on)::
+
+    from unisteer.flow import FlowDecoder, invert
+    decoder = FlowDecoder(velocity, num_steps=10, time_grid=None)
+    actions = decoder.decode(z, cond)
+    result = invert(decoder, actions, cond, method="anderson", iters=8, tol=None)
+"""
+
+from unisteer.flow.decoder import DecodeTrace, FlowDecoder, paper_time_grid, pi0_time_grid
+
+__all__ = ["DecodeTrace", "FlowDecoder", "paper_time_grid", "pi0_time_grid"]
