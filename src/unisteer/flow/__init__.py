@@ -11,3 +11,7 @@ Public API (a contract other modules and external checks rely on)::
 from unisteer.flow.decoder import DecodeTrace, FlowDecoder, paper_time_grid, pi0_time_grid
 
 __all__ = ["DecodeTrace", "FlowDecoder", "paper_time_grid", "pi0_time_grid"]
+
+from unisteer.flow.inversion import DEFAULT_TOL, METHODS, InversionResult, invert  # noqa: E402
+
+__all__ += ["DEFAULT_TOL", "METHODS", "InversionResult", "invert"]

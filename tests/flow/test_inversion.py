@@ -1,0 +1,144 @@
+import pytest
+import torch
+
+from tests.flow.conftest import A, D, H
+from unisteer.flow import FlowDecoder, invert, pi0_time_grid
+
+STEPWISE = [("fixed_point", 16), ("anderson", 8)]
+
+
+@pytest.mark.parametrize("method,iters", STEPWISE + [("optimize", 300)])
+@pytest.mark.parametrize("field_name", ["random_field", "trained_field"])
+def test_round_trip(request, field_name, method, iters):
+    field = request.getfixturevalue(field_name)
+    dec = FlowDecoder(field, num_steps=10)
+    g = torch.Generator().manual_seed(3)
+    z, cond = torch.randn(16, H, A, generator=g), torch.randn(16, D, generator=g)
+    a = dec.decode(z, cond)
+    res = invert(dec, a, cond, method=method, iters=iters)
+    assert res.noise.shape == (16, H, A)
+    assert res.recon_mse.shape == (16,) and res.converged.shape == (16,)
+    if method == "optimize":
+        # The baseline is slow but must make real progress from z = 0.
+        assert res.loss_curve[-1] < 0.01 * res.loss_curve[0]
+        assert res.recon_mse.max() < 2e-3, res.recon_mse.max()
+    else:
+        assert res.recon_mse.max() < 1e-8, res.recon_mse.max()
+        torch.testing.assert_close(dec.decode(res.noise, cond), a, atol=1e-3, rtol=0)
+        assert res.converged.all()
+        assert (res.noise - z).pow(2).mean() < 1e-8
+    assert res.seconds > 0 and (res.nfe > 0).all()
+
+
+def test_fixed_point_is_exactly_the_papers_iteration(trained_field):
+    dec = FlowDecoder(trained_field, num_steps=3)
+    cond = torch.randn(2, D)
+    a = dec.decode(torch.randn(2, H, A), cond)
+    M = 4
+    y = a.clone()
+    for k in reversed(range(3)):
+        t, dt = dec.step_times()[k]
+        x = y.clone()
+        for _ in range(M):
+            x = y - dt * trained_field(x, torch.full((2,), t), cond)
+        y = x
+    res = invert(dec, a, cond, method="fixed_point", iters=M)
+    torch.testing.assert_close(res.noise, y, atol=1e-6, rtol=0)
+    assert (res.nfe == 3 * M).all()
+
+
+def test_anderson_beats_fixed_point_at_equal_nfe(trained_field):
+    dec = FlowDecoder(trained_field, num_steps=10)
+    g = torch.Generator().manual_seed(5)
+    cond = torch.randn(64, D, generator=g)
+    a = dec.decode(torch.randn(64, H, A, generator=g), cond)
+    fp = invert(dec, a, cond, method="fixed_point", iters=4)
+    aa = invert(dec, a, cond, method="anderson", iters=4)
+    assert torch.equal(fp.nfe, aa.nfe)
+    assert aa.recon_mse.median() < fp.recon_mse.median()
+
+
+def test_both_time_conventions_give_the_same_round_trip(trained_field):
+    paper = FlowDecoder(trained_field, num_steps=10)
+    pi0 = FlowDecoder(lambda x, tau, c: -trained_field(x, 1 - tau, c), time_grid=pi0_time_grid(10))
+    cond = torch.randn(8, D)
+    a = paper.decode(torch.randn(8, H, A), cond)
+    for method in ("fixed_point", "anderson"):
+        r1 = invert(paper, a, cond, method=method, iters=8)
+        r2 = invert(pi0, a, cond, method=method, iters=8)
+        torch.testing.assert_close(r1.noise, r2.noise, atol=1e-5, rtol=0)
+        assert r2.converged.all() and r2.recon_mse.max() < 1e-8
+
+
+@pytest.mark.parametrize("method", ["fixed_point", "anderson"])
+def test_non_contracting_step_is_not_converged(method):
+    # v = -c x with dt * c = 1.5 > 1: plain iteration diverges and no solver may claim success.
+    dec = FlowDecoder(lambda x, t, c: -15.0 * x, num_steps=10)
+    a = torch.randn(4, H, A)
+    res = invert(dec, a, None, method=method, iters=16)
+    assert not res.converged.any()
+    assert (res.step_contraction.nan_to_num(0).amax(1) >= 1).all()
+
+
+def test_oscillating_field_is_not_converged():
+    # dt * L = 1.2 on a bounded, non-monotone field: the step map x + dt v(x) is not invertible.
+    dec = FlowDecoder(lambda x, t, c: 12.0 * torch.sin(x), num_steps=10)
+    res = invert(dec, torch.randn(8, H, A) * 3, None, method="anderson", iters=16)
+    assert not res.converged.any()
+
+
+def test_nan_from_the_field_is_not_converged():
+    dec = FlowDecoder(lambda x, t, c: torch.where(x.abs() > 0.5, torch.nan, x), num_steps=2)
+    res = invert(dec, torch.ones(2, H, A), None, method="fixed_point", iters=4)
+    assert not res.converged.any()
+
+
+def test_early_stopping_saves_evaluations(trained_field):
+    dec = FlowDecoder(trained_field, num_steps=10)
+    cond = torch.randn(32, D)
+    a = dec.decode(torch.randn(32, H, A), cond)
+    full = invert(dec, a, cond, method="anderson", iters=16)
+    early = invert(dec, a, cond, method="anderson", iters=16, tol=1e-5)
+    assert early.nfe.sum() < full.nfe.sum()
+    assert early.converged.all() and early.recon_mse.max() < 1e-7
+
+
+def test_noise_statistics_show_out_of_reach_targets(trained_field):
+    dec = FlowDecoder(trained_field, num_steps=10)
+    cond = torch.randn(16, D)
+    a = dec.decode(torch.randn(16, H, A) * 3.0, cond)
+    res = invert(dec, a, cond)
+    assert res.noise_rms.mean() > 2.0
+    assert (res.fraction_beyond(1.0) > 0.2).all()
+    s = res.summary(bound=1.0)
+    assert s["inversion/fraction_beyond_bound"] > 0.2
+
+
+def test_float64_inversion(trained_field):
+    f64 = type(trained_field)(seed=1)
+    f64.load_state_dict(trained_field.state_dict())
+    f64 = f64.double()
+    dec = FlowDecoder(f64)
+    cond = torch.randn(4, D, dtype=torch.float64)
+    a = dec.decode(torch.randn(4, H, A, dtype=torch.float64), cond)
+    res = invert(dec, a, cond, iters=8)
+    assert res.noise.dtype == torch.float64 and res.recon_mse.max() < 1e-14
+
+
+@pytest.mark.parametrize(
+    "actions,cond,kwargs,match",
+    [
+        (torch.randn(H, A), torch.randn(1, D), {}, "shape"),
+        (torch.full((2, H, A), float("nan")), torch.randn(2, D), {}, "NaN"),
+        (torch.full((2, H, A), float("inf")), torch.randn(2, D), {}, "NaN or inf"),
+        (torch.randn(2, H, A), torch.randn(3, D), {}, "batch"),
+        (torch.randn(2, H, A), {"x": torch.randn(3, D)}, {}, "batch"),
+        (torch.randn(2, H, A), torch.randn(2, D), {"method": "newton"}, "unknown"),
+        (torch.randn(2, H, A), torch.randn(2, D), {"iters": 0}, "iters"),
+        (torch.zeros(2, H, A, dtype=torch.long), torch.randn(2, D), {}, "floating"),
+        ([[0.0]], torch.randn(2, D), {}, "Tensor"),
+    ],
+)
+def test_bad_input_raises(random_field, actions, cond, kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        invert(FlowDecoder(random_field), actions, cond, **kwargs)
