@@ -30,7 +30,6 @@ class MLPVelocity(torch.nn.Module):
 
 def _target_chunks(cond: torch.Tensor) -> torch.Tensor:
     """A smooth, state-dependent, bimodal chunk (B, H, A) in roughly [-1, 1]."""
-    B = cond.shape[0]
     s = torch.linspace(0, 1, H)[None, :, None]
     phase = cond[:, :A, None].transpose(1, 2)  # (B, 1, A)
     mode = torch.sign(cond[:, -1:, None])  # two modes
