@@ -1,0 +1,113 @@
+"""``SACConfig``: every hyperparameter of the noise-space SAC learner (DSRL-style), validated.
+
+Defaults follow the paper's hyperparameter table (appendix) except the network widths, which
+the named presets set (:mod:`unisteer.rl.presets`: ``paper`` = 3 x 1024, ``cpu`` = 2 x 256).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+Reduction = Literal["min", "mean"]
+
+
+@dataclass
+class SACConfig:
+    """Noise-space SAC. The agent's "action" is the decoder's initial noise ``z: (H, A)``."""
+
+    actor_hidden_dims: tuple[int, ...] = (256, 256)
+    """Hidden widths of the noise actor's MLP trunk."""
+    critic_hidden_dims: tuple[int, ...] = (256, 256)
+    """Hidden widths of each critic MLP (LayerNorm + ReLU after every hidden layer)."""
+    actor_lr: float = 1e-4
+    """Adam learning rate of the noise actor (paper: 1e-4)."""
+    critic_lr: float = 3e-4
+    """Adam learning rate of the critic ensemble and of the observation encoder (paper: 3e-4)."""
+    temperature_lr: float = 3e-4
+    """Adam learning rate of log(alpha) (paper: 3e-4)."""
+    batch_size: int = 256
+    """Transitions (chunks) per gradient step."""
+    replay_capacity: int = 33_333
+    """Ring-buffer capacity of the RL replay buffer, in chunks (paper: 33 333)."""
+    gamma: float = 0.99
+    """Discount per chunk step (one transition = one executed chunk)."""
+    tau: float = 0.005
+    """Polyak rate: ``target <- (1 - tau) * target + tau * online`` after every update."""
+    noise_bound: float = 1.5
+    """b, DSRL's ``action_magnitude``: the actor outputs ``z = b * tanh(u)`` so ``|z| < b``."""
+    num_critics: int = 2
+    """Size of the critic ensemble."""
+    critic_reduction: Reduction = "min"
+    """How ensemble members are combined in the TD backup and in the actor loss."""
+    init_temperature: float = 1.0
+    """Initial alpha (paper: 1.0); log(alpha) is learned."""
+    target_entropy: float = 0.0
+    """Target entropy of psi(z|s) in nats for the whole H x A noise (paper: 0.0)."""
+    learn_temperature: bool = True
+    """If False, alpha stays at ``init_temperature``."""
+    backup_entropy: bool = True
+    """Subtract ``alpha * log psi(z'|s')`` inside the TD target (soft backup)."""
+    utd_ratio: int = 1
+    """Gradient updates per environment (chunk) step; used by the adaptation loop."""
+    log_std_min: float = -20.0
+    """Lower clamp of the actor's log sigma (paper: -20)."""
+    log_std_max: float = 2.0
+    """Upper clamp of the actor's log sigma."""
+    fused_adam: bool = True
+    """Use ``torch.optim.Adam(fused=True)`` (one kernel per step); False uses the foreach path."""
+    autocast_bf16: bool = False
+    """Run actor/critic matmuls under CPU bf16 autocast (AMX); weights, losses and Adam stay fp32.
+    Off by default: a precision trade-off, benchmarked separately from the fp32 learner."""
+    compile: bool = False
+    """``nn.Module.compile()`` the actor MLP and the critics (torch.compile/inductor). Costs tens
+    of seconds of compile time at start-up; state_dict keys are unchanged."""
+    extra: dict[str, Any] = field(default_factory=dict)
+    """Free-form notes that travel with checkpoints (not read by the learner)."""
+
+    def __post_init__(self) -> None:
+        self.actor_hidden_dims = tuple(int(h) for h in self.actor_hidden_dims)
+        self.critic_hidden_dims = tuple(int(h) for h in self.critic_hidden_dims)
+        for name in ("actor_hidden_dims", "critic_hidden_dims"):
+            dims = getattr(self, name)
+            if len(dims) == 0 or any(h < 1 for h in dims):
+                raise ValueError(f"{name} must be a non-empty tuple of positive ints, got {dims}")
+        for name in ("actor_lr", "critic_lr", "temperature_lr", "noise_bound", "init_temperature"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite positive number, got {value}")
+        for name in ("batch_size", "replay_capacity", "num_critics", "utd_ratio"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.gamma < 1.0:
+            raise ValueError(f"gamma must be in [0, 1), got {self.gamma}")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
+        if self.critic_reduction not in ("min", "mean"):
+            raise ValueError(f"critic_reduction must be 'min' or 'mean', got {self.critic_reduction!r}")
+        if not math.isfinite(self.target_entropy):
+            raise ValueError(f"target_entropy must be finite, got {self.target_entropy}")
+        if not self.log_std_min < self.log_std_max:
+            raise ValueError(f"need log_std_min < log_std_max, got {self.log_std_min}, {self.log_std_max}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-Python view (tuples become lists) for JSON / checkpoints."""
+        d = dataclasses.asdict(self)
+        d["actor_hidden_dims"] = list(self.actor_hidden_dims)
+        d["critic_hidden_dims"] = list(self.critic_hidden_dims)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> SACConfig:
+        """Inverse of :meth:`to_dict`; unknown keys raise (a typo must not be silently ignored)."""
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise KeyError(f"unknown SACConfig keys: {sorted(unknown)}")
+        return cls(**d)
+
+    def replace(self, **changes: Any) -> SACConfig:
+        """A validated copy with ``changes`` applied."""
+        return dataclasses.replace(self, **changes)
