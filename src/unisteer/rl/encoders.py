@@ -6,10 +6,11 @@
 
 * :class:`StateEncoder` -- low-dim state used directly (concatenation of the named keys), with an
   optional small MLP trunk.
-* :class:`ImageStateEncoder` -- an image CNN (the paper's: features [32, 32, 32, 32], strides
-  [3, 2, 2, 2]) with the proprio state concatenated to its output. The CNN is *plugged in*: any
-  ``nn.Module`` mapping ``(B, C, H, W)`` to ``(B, F_img)`` with an ``out_dim`` attribute (the
-  shared ``unisteer.policies.encoders.ImageEncoder`` is the intended one).
+* :class:`ImageStateEncoder` -- camera images ``(B, S, S, 3)`` uint8 through the shared
+  :class:`unisteer.policies.encoders.ImageEncoder` (the paper's CNN: features [32, 32, 32, 32],
+  strides [3, 2, 2, 2]; ``ImageStateEncoder.paper(...)`` builds it), proprio state concatenated.
+  The critic loss trains the CNN; the actor sees detached features; the target critic uses a
+  Polyak copy.
 """
 
 from __future__ import annotations
@@ -55,31 +56,47 @@ class StateEncoder(nn.Module):
 
 
 class ImageStateEncoder(nn.Module):
-    """``cat(cnn(image), state)``: ``image (B, C, H, W)`` through ``cnn``; ``state (B, D)`` appended.
+    """``cat(cnn([obs[cam] for cam in camera_keys]), obs[state_key])``: CNN features + proprio.
 
     Args:
-        cnn: module ``(B, C, H, W) -> (B, F_img)`` with an integer ``out_dim`` attribute. It is
-            given the image as stored (uint8 images are converted to float in [0, 1] here).
-        state_dim: D, the proprio-state width (0 for image only).
-        image_key, state_key: observation keys.
+        cnn: the shared :class:`unisteer.policies.encoders.ImageEncoder` (or any module taking a list
+            of ``(B, S, S, 3)`` uint8 camera tensors and exposing ``output_dim``).
+        camera_keys: observation keys of the cameras, in the CNN's channel order.
+        state_dim: D, width of ``obs[state_key]`` (0 for images only).
     """
 
     def __init__(
-        self, cnn: nn.Module, state_dim: int, *, image_key: str = "image", state_key: str = "state"
+        self, cnn: nn.Module, camera_keys: Sequence[str], state_dim: int, *, state_key: str = "state"
     ) -> None:
         super().__init__()
-        if not hasattr(cnn, "out_dim"):
-            raise TypeError("the plugged-in CNN must expose its feature width as `out_dim`")
+        if not hasattr(cnn, "output_dim"):
+            raise TypeError("the plugged-in CNN must expose its feature width as `output_dim`")
+        if not camera_keys:
+            raise ValueError("ImageStateEncoder needs at least one camera key")
         self.cnn = cnn
-        self.image_key, self.state_key = image_key, state_key
+        self.camera_keys = tuple(camera_keys)
+        self.state_key = state_key
         self.state_dim = int(state_dim)
-        self.out_dim = int(cnn.out_dim) + self.state_dim
+        self.out_dim = int(cnn.output_dim) + self.state_dim
+
+    @classmethod
+    def paper(
+        cls,
+        camera_keys: Sequence[str],
+        state_dim: int,
+        *,
+        image_size: int = 84,
+        latent_dim: int | None = None,
+    ) -> ImageStateEncoder:
+        """The paper's CNN (features [32, 32, 32, 32], strides [3, 2, 2, 2]) over ``camera_keys``."""
+        from unisteer.policies.encoders import ImageEncoder
+
+        cnn = ImageEncoder((32, 32, 32, 32), (3, 2, 2, 2), image_size=image_size,
+                           num_cameras=len(camera_keys), latent_dim=latent_dim)
+        return cls(cnn, camera_keys, state_dim)
 
     def forward(self, obs: Obs) -> torch.Tensor:
-        image = _get(obs, self.image_key)
-        if image.dtype == torch.uint8:
-            image = image.float().div_(255.0)
-        feats = self.cnn(image)
+        feats = self.cnn([_get(obs, k) for k in self.camera_keys])
         if self.state_dim == 0:
             return feats
         return torch.cat([feats, _get(obs, self.state_key).flatten(1).float()], dim=-1)
