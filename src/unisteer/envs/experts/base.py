@@ -205,6 +205,47 @@ class PickPlaceExpert:
             return Goal(np.array([ee[0], ee[1], pre_z]), yaw, OPEN, cfg.fast_speed)
         return Goal(grasp, yaw, CLOSED, cfg.slow_speed)
 
+    def transport(
+        self,
+        env: GripperTaskEnv,
+        obj_pos: np.ndarray,
+        target: np.ndarray,
+        *,
+        clearance: float,
+        release_dz: float,
+        yaw: float | None = None,
+        yaw_err: float = 0.0,
+        xy_tol: float | None = None,
+        yaw_tol: float | None = None,
+    ) -> Goal:
+        """Carry a grasped object whose reference point is at ``obj_pos`` (3,) to ``target`` (3,).
+
+        Rises to ``target z + clearance``, travels there, aligns (xy within ``xy_tol`` and
+        ``yaw_err`` within ``yaw_tol``), descends, and opens once the object is within
+        ``release_dz`` of the target height. ``yaw`` is the gripper yaw to hold (default: current);
+        ``xy_tol`` / ``yaw_tol`` override the config's alignment tolerances.
+        """
+        cfg = self.config
+        xy_tol = cfg.xy_tol if xy_tol is None else xy_tol
+        yaw_tol = cfg.yaw_tol if yaw_tol is None else yaw_tol
+        ee = env.ee_pos
+        offset = obj_pos - ee
+        yaw = self._current_yaw(env) if yaw is None else yaw
+        travel_z = target[2] + clearance
+        err_xy = float(np.linalg.norm(obj_pos[:2] - target[:2]))
+        low = obj_pos[2] < travel_z - 0.01
+        tol = 3 * xy_tol if low else xy_tol
+        if err_xy > tol or abs(yaw_err) > (3 * yaw_tol if low else yaw_tol):
+            if low and err_xy > 3 * xy_tol:
+                goal = np.array([obj_pos[0], obj_pos[1], travel_z])  # rise before travelling
+            else:
+                goal = np.array([target[0], target[1], travel_z])
+            return Goal(goal - offset, yaw, CLOSED, cfg.fast_speed)
+        if obj_pos[2] > target[2] + release_dz:
+            speed = cfg.slow_speed if obj_pos[2] < target[2] + 0.03 else cfg.fast_speed
+            return Goal(np.asarray(target, dtype=np.float64) - offset, yaw, CLOSED, speed)
+        return Goal(ee, yaw, OPEN, cfg.slow_speed)
+
     def _current_yaw(self, env: GripperTaskEnv) -> float:
         return yaw_of_quat(env.target_quat)
 
