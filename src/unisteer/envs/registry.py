@@ -8,11 +8,14 @@ from typing import Any
 import gymnasium
 
 from unisteer.envs.base import GripperTaskEnv
+from unisteer.envs.fold_towel import FoldTowel
 from unisteer.envs.insert_square import InsertSquare
 from unisteer.envs.pick_spoon import PickSpoon
 from unisteer.envs.stack_blocks import StackBlocks
 
-TASKS: dict[str, type[GripperTaskEnv]] = {cls.name: cls for cls in (PickSpoon, StackBlocks, InsertSquare)}
+TASKS: dict[str, type[GripperTaskEnv]] = {
+    cls.name: cls for cls in (PickSpoon, StackBlocks, InsertSquare, FoldTowel)
+}
 
 GYM_IDS: dict[str, str] = {
     name: "unisteer/" + "".join(part.capitalize() for part in name.split("_")) + "-v0" for name in TASKS

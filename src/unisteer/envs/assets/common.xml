@@ -33,7 +33,8 @@
           contype="0" conaffinity="0"/>
     <body name="table" pos="0 0 -0.02">
       <geom name="table_top" type="box" size="0.4 0.4 0.02" material="table"
-            contype="1" conaffinity="3" friction="0.8 0.01 0.001"/>
+            contype="1" conaffinity="1" friction="0.8 0.01 0.001"/>
+      <geom name="table_cloth" type="plane" size="0.4 0.4 0.01" pos="0 0 0.02" rgba="0 0 0 0" contype="2" conaffinity="2" group="4"/>
     </body>
     <camera name="side" pos="0.0 -0.5 0.4" xyaxes="1 0 0 0 0.4 0.5" fovy="45"/>
     <body name="hand_target" mocap="true" pos="0 0 0.25">

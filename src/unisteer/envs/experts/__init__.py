@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from unisteer.envs.experts.base import ExpertConfig, Goal, PickPlaceExpert
+from unisteer.envs.experts.fold_towel import FoldTowelExpert
 from unisteer.envs.experts.insert_square import InsertSquareExpert
 from unisteer.envs.experts.pick_spoon import PickSpoonExpert
 from unisteer.envs.experts.stack_blocks import StackBlocksExpert
 
 EXPERTS: dict[str, type[PickPlaceExpert]] = {
-    cls.task: cls for cls in (PickSpoonExpert, StackBlocksExpert, InsertSquareExpert)
+    cls.task: cls for cls in (PickSpoonExpert, StackBlocksExpert, InsertSquareExpert, FoldTowelExpert)
 }
 
 
