@@ -13,6 +13,7 @@ import sys
 
 COMMAND_MODULES: tuple[str, ...] = (
     "unisteer.flow.commands",  # bench inversion
+    "unisteer.demo",  # demo
 )
 
 

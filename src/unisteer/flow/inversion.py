@@ -110,8 +110,7 @@ class InversionResult:
 
 def _rms(x: torch.Tensor) -> torch.Tensor:
     """``(b, N) -> (b,)`` root mean square, with non-finite rows mapped to +inf."""
-    r = x.pow(2).mean(1).sqrt()
-    return torch.where(torch.isfinite(r), r, torch.full_like(r, math.inf))
+    return torch.nan_to_num(x.pow(2).mean(1).sqrt(), nan=math.inf)
 
 
 def _validate(decoder: FlowDecoder, actions: torch.Tensor, cond: Any, method: str, iters: int) -> None:
@@ -134,118 +133,166 @@ def _validate(decoder: FlowDecoder, actions: torch.Tensor, cond: Any, method: st
 
 
 class _StepMap:
-    """``g_y(x) = y - dt * v(x, t, cond)`` for one Euler step, evaluated on a subset of rows."""
+    """``g_y(x) = y - dt * v(x, t, cond)`` for one Euler step, on all rows or a subset ``idx``."""
 
     def __init__(self, decoder: FlowDecoder, y: torch.Tensor, t: float, dt: float, cond: Any, shape):
         self.decoder, self.y, self.t, self.dt, self.cond, self.shape = decoder, y, t, dt, cond, shape
-        self.full = y.shape[0]
 
-    def __call__(self, x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-        cond = self.cond if idx.numel() == self.full else index_cond(self.cond, idx)
+    def __call__(self, x: torch.Tensor, idx: torch.Tensor | slice) -> torch.Tensor:
+        cond = self.cond if isinstance(idx, slice) else index_cond(self.cond, idx)
         v = self.decoder.velocity_at(x.view(-1, *self.shape), self.t, cond).reshape(x.shape[0], -1)
         return self.y[idx] - self.dt * v
 
 
-def _anderson_proposal(X: torch.Tensor, G: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """Anderson (type II) extrapolation from a short history.
+class _Active:
+    """The rows still iterating: a full slice (cheap views) until early stopping removes some."""
 
-    X, G: ``(b, L, N)`` past iterates and their images (oldest first); valid: ``(b, L)`` bool.
-    Returns ``(b, N)`` ``g_L - dG @ gamma`` where gamma minimises ``|f_L - dF @ gamma|``; columns of
-    invalid pairs are zero, so a sample with no valid pair takes the plain step ``g_L``.
+    def __init__(self, n: int, device: torch.device) -> None:
+        self.mask = torch.ones(n, dtype=torch.bool, device=device)
+        self.idx: torch.Tensor | slice = slice(None)
+
+    def drop(self, done: torch.Tensor) -> None:
+        """Remove the rows of the current index where ``done`` is True."""
+        if bool(done.any()):
+            self.mask[self.idx] = ~done
+            self.idx = self.mask.nonzero().flatten()
+
+    @property
+    def empty(self) -> bool:
+        return not isinstance(self.idx, slice) and self.idx.numel() == 0
+
+
+@dataclass
+class _StepOut:
+    """One step's solution ``x (B, N)`` and per-row residual, contraction estimate and nfe."""
+
+    x: torch.Tensor
+    residual: torch.Tensor
+    contraction: torch.Tensor
+    nfe: torch.Tensor
+
+
+def _solve_fixed_point(gmap: _StepMap, x0: torch.Tensor, iters: int, tol: float | None) -> _StepOut:
+    """The paper's iteration ``x <- g_y(x)`` (M = ``iters``), returning ``x^(M)``.
+
+    The residual of ``x^(m)`` is ``|x^(m+1) - x^(m)|``; the secant ratio of two successive plain
+    iterates is ``r_m / r_{m-1}``, so the contraction estimate costs nothing extra.
     """
-    F = G - X
-    pair = (valid[:, 1:] & valid[:, :-1]).to(X.dtype).unsqueeze(-1)
-    dF = ((F[:, 1:] - F[:, :-1]) * pair).double()
-    dG = ((G[:, 1:] - G[:, :-1]) * pair).double()
-    f = F[:, -1].double()
-    gram = dF @ dF.transpose(1, 2)
+    B = x0.shape[0]
+    x = x0.clone()
+    resid = torch.full((B,), math.inf, dtype=x.dtype, device=x.device)
+    contraction = torch.full_like(resid, math.nan)
+    nfe = torch.zeros(B, dtype=torch.long, device=x.device)
+    floor = 100 * torch.finfo(x.dtype).eps * (1 + _rms(gmap.y))
+    stop = None if tol is None else tol * (1 + _rms(gmap.y))
+    act = _Active(B, x.device)
+    for m in range(iters):
+        idx = act.idx
+        g = gmap(x[idx], idx)
+        r = _rms(g - x[idx])
+        nfe[idx] += 1
+        if m > 0:
+            prev = resid[idx]
+            ratio = torch.where(prev > floor[idx], r / prev, torch.nan)
+            contraction[idx] = torch.fmax(contraction[idx], torch.where(torch.isfinite(r), ratio, torch.inf))
+        x[idx], resid[idx] = g, r
+        if stop is not None:
+            act.drop(r <= stop[idx])
+            if act.empty:
+                break
+    return _StepOut(x, resid, contraction, nfe)
+
+
+def _anderson_next(
+    Fa: torch.Tensor,
+    Ga: torch.Tensor,
+    g: torch.Tensor,
+    use: torch.Tensor,
+    slot: int,
+    eye: torch.Tensor,
+    best: torch.Tensor,
+    restart: torch.Tensor,
+) -> torch.Tensor:
+    """The next Anderson iterate ``(b, N)`` from the ring ``Fa, Ga: (b, L, N)``.
+
+    ``use: (b, L)`` marks the past pairs to combine (never the newest, at ``slot``). Uses Gram
+    identities so that no ``(b, L, N)`` difference tensor is formed:
+    ``dF_i . dF_j = F_i.F_j - F_i.f - F_j.f + f.f`` with ``f = Fa[:, slot]``, so one batched matmul
+    gives every dot product. Rows with ``restart`` (or a non-finite proposal) take ``best``.
+    """
+    FF = (Fa @ Fa.transpose(1, 2)).double()
+    Ff, ff = FF[:, :, slot], FF[:, slot, slot]
+    w = use.double()
+    rhs = (Ff - ff[:, None]) * w
+    gram = (FF - Ff[:, :, None] - Ff[:, None, :] + ff[:, None, None]) * (w[:, :, None] * w[:, None, :])
     lam = 1e-10 * gram.diagonal(dim1=1, dim2=2).sum(-1).clamp_min(1e-300)
-    eye = torch.eye(gram.shape[-1], dtype=gram.dtype, device=gram.device)
-    gamma = torch.linalg.solve(gram + lam[:, None, None] * eye, (dF @ f.unsqueeze(-1)))
-    out = G[:, -1].double() - (gamma.transpose(1, 2) @ dG).squeeze(1)
-    return out.to(X.dtype)
+    gamma = torch.linalg.solve(gram + lam[:, None, None] * eye, rhs.unsqueeze(-1)).squeeze(-1)
+    gamma = (gamma * w).to(g.dtype)
+    # x_next = g - sum_i gamma_i (G_i - g) = (1 + sum gamma) g - gamma @ G
+    prop = (1 + gamma.sum(1, keepdim=True)) * g - (gamma.unsqueeze(1) @ Ga).squeeze(1)
+    fallback = restart | ~torch.isfinite(prop.sum(1))
+    return torch.where(fallback[:, None], best, prop)
 
 
-def _solve_step(
-    gmap: _StepMap,
-    x0: torch.Tensor,
-    iters: int,
-    tol: float | None,
-    conv_tol: float,
-    *,
-    memory: int,
-    safeguard: float,
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Solve ``x = g_y(x)`` for every row of ``x0: (B, N)``.
+def _solve_anderson(
+    gmap: _StepMap, x0: torch.Tensor, iters: int, tol: float | None, memory: int, safeguard: float
+) -> _StepOut:
+    """Safeguarded Anderson acceleration (type II, ``memory`` past pairs) of ``x <- g_y(x)``.
 
-    ``memory = 0`` is the paper's plain iteration (returns the last image ``x^(M)``); ``memory > 0``
-    is safeguarded Anderson acceleration (returns the image of the best iterate). ``tol`` (relative,
-    or None) stops a sample early; ``conv_tol`` (relative) decides ``solved``.
-    Returns ``(x, residual (B,), contraction (B,), nfe (B,), solved (B,) bool)``.
+    History is a ring of the last ``memory + 1`` pairs ``(f_j = g(x_j) - x_j, g(x_j))``; the next
+    iterate is ``g - dG @ gamma`` with ``gamma = argmin |f - dF @ gamma|`` and ``dF_j = f_j - f``,
+    ``dG_j = g_j - g`` relative to the newest pair. A residual above ``safeguard`` x the best so far
+    drops the history and restarts with a plain step from the best point. Returns ``g(x_best)``.
     """
     B, N = x0.shape
-    dev, dt_ = x0.device, x0.dtype
-    accelerate = memory > 0
+    dev, dty = x0.device, x0.dtype
+    L = memory + 1
     x = x0.clone()
-    resid = torch.full((B,), math.inf, dtype=dt_, device=dev)
-    contraction = torch.full((B,), math.nan, dtype=dt_, device=dev)
+    best = x0.clone()  # g(x_best)
+    resid = torch.full((B,), math.inf, dtype=dty, device=dev)
+    contraction = torch.full_like(resid, math.nan)
     nfe = torch.zeros(B, dtype=torch.long, device=dev)
-    active = torch.ones(B, dtype=torch.bool, device=dev)
-    prev_x = torch.zeros_like(x0)
-    prev_g = torch.zeros_like(x0)
-    has_prev = torch.zeros(B, dtype=torch.bool, device=dev)
-    out = x0.clone()
+    Fh = torch.zeros(B, L, N, dtype=dty, device=dev)
+    Gh = torch.zeros_like(Fh)
+    valid = torch.zeros(B, L, dtype=torch.bool, device=dev)
     y_scale = 1 + _rms(gmap.y)
-    scale = 100 * torch.finfo(dt_).eps * y_scale
+    floor = 100 * torch.finfo(dty).eps * y_scale
     stop = None if tol is None else tol * y_scale
-    if accelerate:
-        L = memory + 1
-        Xh = torch.zeros(B, L, N, dtype=dt_, device=dev)
-        Gh = torch.zeros_like(Xh)
-        valid = torch.zeros(B, L, dtype=torch.bool, device=dev)
-    for _ in range(iters):
-        idx = active.nonzero().flatten()
-        if idx.numel() == 0:
-            break
+    eye = torch.eye(L, dtype=torch.float64, device=dev)
+    others = ~torch.eye(L, dtype=torch.bool, device=dev)  # others[j]: every slot but j
+    act = _Active(B, dev)
+    for m in range(iters):
+        idx = act.idx
         xa = x[idx]
-        ga = gmap(xa, idx)
+        g = gmap(xa, idx)
+        f = g - xa
+        r = _rms(f)
         nfe[idx] += 1
-        ra = _rms(ga - xa)
-        # Observed contraction: secant ratio between this and the previous evaluation.
-        hp = has_prev[idx]
-        den = _rms(xa - prev_x[idx])
-        ok = hp & (den > scale[idx]) & torch.isfinite(ra)
-        ratio = torch.where(ok, _rms(ga - prev_g[idx]) / den.clamp_min(1e-300), torch.nan)
-        c_old = contraction[idx]
-        contraction[idx] = torch.where(
-            torch.isnan(c_old), ratio, torch.where(torch.isnan(ratio), c_old, torch.maximum(c_old, ratio))
-        )
-        contraction[idx] = torch.where(torch.isfinite(ra), contraction[idx], torch.inf)
-        prev_x[idx], prev_g[idx] = xa, ga
-        has_prev[idx] = True
-        if not accelerate:
-            out[idx], resid[idx] = ga, ra
-            x[idx] = ga
+        slot, prev = m % L, (m - 1) % L
+        if m > 0:
+            # Secant ratio against the previous evaluation (the contraction actually observed).
+            dx = _rms(xa - (Gh[idx, prev] - Fh[idx, prev]))
+            ratio = torch.where(dx > floor[idx], _rms(g - Gh[idx, prev]) / dx, torch.nan)
+            contraction[idx] = torch.fmax(contraction[idx], torch.where(torch.isfinite(r), ratio, torch.inf))
+        r_best = resid[idx]
+        improved = r < r_best
+        restart = ~improved & (r > safeguard * r_best)
+        resid[idx] = torch.where(improved, r, r_best)
+        best[idx] = torch.where(improved[:, None], g, best[idx])
+        Fh[idx, slot], Gh[idx, slot] = f, g
+        v = valid[idx]
+        v[:, slot] = torch.isfinite(r)
+        v[restart] = False
+        valid[idx] = v
+        if m == 0:  # no other pair yet: the plain step
+            x[idx] = g
         else:
-            best = ra < resid[idx]
-            restart = ~best & (ra > safeguard * resid[idx])
-            sel = idx[best]
-            out[sel], resid[sel] = ga[best], ra[best]
-            # Shift the history left and append (x, g(x)); a restart drops the history.
-            Xh[idx] = torch.cat([Xh[idx, 1:], xa.unsqueeze(1)], 1)
-            Gh[idx] = torch.cat([Gh[idx, 1:], ga.unsqueeze(1)], 1)
-            v_new = torch.cat([valid[idx, 1:], torch.isfinite(ra).unsqueeze(1)], 1)
-            v_new[restart] = False
-            valid[idx] = v_new
-            prop = _anderson_proposal(Xh[idx], Gh[idx], valid[idx])
-            # Restarted samples take the plain step from the best point so far.
-            prop = torch.where(restart.unsqueeze(1), out[idx], prop)
-            prop = torch.where(torch.isfinite(prop).all(1, keepdim=True), prop, out[idx])
-            x[idx] = prop
+            x[idx] = _anderson_next(Fh[idx], Gh[idx], g, v & others[slot], slot, eye, best[idx], restart)
         if stop is not None:
-            active[idx] = ~(resid[idx] <= stop[idx])
-    solved = resid <= conv_tol * y_scale
-    return out, resid, contraction, nfe, solved
+            act.drop(resid[idx] <= stop[idx])
+            if act.empty:
+                break
+    return _StepOut(best, resid, contraction, nfe)
 
 
 def _invert_stepwise(
@@ -273,10 +320,14 @@ def _invert_stepwise(
         t, dt = steps[k]
         gmap = _StepMap(decoder, y, t, dt, cond, (H, A))
         x0 = y - dt * v_prev if (warm_start and v_prev is not None) else y
-        x, r, c, n, ok = _solve_step(gmap, x0, iters, tol, conv_tol, memory=memory, safeguard=safeguard)
-        residuals[:, k], contraction[:, k] = r, c
-        nfe += n
-        solved &= ok
+        if memory > 0:
+            out = _solve_anderson(gmap, x0, iters, tol, memory, safeguard)
+        else:
+            out = _solve_fixed_point(gmap, x0, iters, tol)
+        x = out.x
+        residuals[:, k], contraction[:, k] = out.residual, out.contraction
+        nfe += out.nfe
+        solved &= out.residual <= conv_tol * (1 + _rms(y))
         # x = y - dt * v(x_best, t_k): recover that velocity for the next step's warm start.
         v_prev = (y - x) / dt
         y = x
@@ -344,8 +395,10 @@ def invert(
         residuals = torch.full((B, K), math.nan, dtype=actions.dtype, device=actions.device)
         contraction = residuals.clone()
     else:
-        with torch.no_grad():
-            noise, residuals, contraction, nfe, solved = _invert_stepwise(
+        # inference_mode trims per-op overhead (the solvers are small-op bound on CPU); the
+        # outputs are cloned so callers get ordinary tensors usable as training targets.
+        with torch.inference_mode():
+            outs = _invert_stepwise(
                 decoder,
                 actions,
                 cond,
@@ -356,6 +409,7 @@ def invert(
                 warm_start=warm_start and method == "anderson",
                 safeguard=safeguard,
             )
+        noise, residuals, contraction, nfe, solved = (o.clone() for o in outs)
     seconds = time.perf_counter() - start
     with torch.no_grad():
         recon = decoder.decode(noise, cond)
