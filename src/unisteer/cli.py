@@ -13,6 +13,8 @@ import sys
 
 COMMAND_MODULES: tuple[str, ...] = (
     "unisteer.flow.commands",  # bench inversion
+    "unisteer.envs.commands",  # demos
+    "unisteer.eval.commands",  # eval
     "unisteer.demo",  # demo
 )
 

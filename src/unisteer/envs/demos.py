@@ -1,0 +1,279 @@
+"""Demonstration episode store: one parquet file per episode plus an atomically replaced manifest.
+
+Layout of a store directory (default ``runs/demos/<task>/``)::
+
+    manifest.json             # the source of truth: which episodes exist, and their metadata
+    episode_000000.parquet    # one file per completed episode
+    episode_000001.parquet
+
+Each episode file is written to a temporary name and renamed, then the manifest is rewritten the
+same way, so a crash loses at most the episode in progress; files that the manifest does not list
+are ignored. Readable without unisteer (``pyarrow.parquet.read_table`` / ``pandas.read_parquet``).
+
+Episode file columns (one row per control step ``t``):
+    step (int32), state (fixed_size_list<float32>[D]: the full state vector observed before the
+    action — proprio 7 + object features), action (fixed_size_list<float32>[7]), reward (float32),
+    terminated (bool), truncated (bool); in image mode also side and wrist
+    (fixed_size_list<uint8>[S*S*3], row-major (S, S, 3) RGB).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from tqdm import tqdm
+
+FORMAT = "unisteer-demos/1"
+MANIFEST = "manifest.json"
+IMAGE_KEYS = ("side", "wrist")
+
+
+@dataclass
+class Episode:
+    """One demonstration.
+
+    Attributes:
+        states: ``(T, D)`` float32 full state vectors (observed before each action).
+        actions: ``(T, 7)`` float32 absolute targets.
+        rewards: ``(T,)`` float32.
+        images: ``name -> (T, S, S, 3)`` uint8 (image-mode stores only).
+        meta: the manifest entry (index, seed, placement, length, success, ...).
+    """
+
+    states: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    images: dict[str, np.ndarray] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+
+def _atomic_write_bytes(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _fixed_list(array: np.ndarray, value_type: pa.DataType) -> pa.FixedSizeListArray:
+    flat = array.reshape(len(array), -1)
+    return pa.FixedSizeListArray.from_arrays(pa.array(flat.ravel(), type=value_type), flat.shape[1])
+
+
+class DemoStore:
+    """Append-only episode store in ``root`` (created if missing)."""
+
+    def __init__(self, root: str | os.PathLike[str], *, header: dict[str, Any] | None = None) -> None:
+        self.root = Path(root)
+        path = self.root / MANIFEST
+        if path.exists():
+            self.manifest = json.loads(path.read_text())
+            if self.manifest.get("format") != FORMAT:
+                raise ValueError(f"{path}: not a {FORMAT} manifest")
+            for key, value in (header or {}).items():
+                if self.manifest.get(key) != value:
+                    raise ValueError(
+                        f"{path}: existing store has {key}={self.manifest.get(key)!r}, asked for {value!r}"
+                    )
+        else:
+            if header is None:
+                raise FileNotFoundError(f"no demo store at {self.root} ({MANIFEST} missing)")
+            self.root.mkdir(parents=True, exist_ok=True)
+            self.manifest = {"format": FORMAT, **header, "attempts": 0, "episodes": []}
+            self._write_manifest()
+
+    @property
+    def episodes(self) -> list[dict[str, Any]]:
+        """Manifest entries of the stored episodes."""
+        return self.manifest["episodes"]
+
+    def _write_manifest(self) -> None:
+        _atomic_write_bytes(self.root / MANIFEST, json.dumps(self.manifest, indent=1).encode())
+
+    def note_attempt(self) -> int:
+        """Reserve the next attempt index (persisted with the next append)."""
+        index = int(self.manifest["attempts"])
+        self.manifest["attempts"] = index + 1
+        return index
+
+    def append(self, episode: Episode) -> dict[str, Any]:
+        """Write one episode file, then the manifest. Returns its manifest entry."""
+        index = len(self.episodes)
+        name = f"episode_{index:06d}.parquet"
+        n = len(episode)
+        last = np.arange(n) == n - 1
+        success = bool(episode.meta.get("success"))
+        columns: dict[str, pa.Array] = {
+            "step": pa.array(np.arange(n, dtype=np.int32)),
+            "state": _fixed_list(np.asarray(episode.states, np.float32), pa.float32()),
+            "action": _fixed_list(np.asarray(episode.actions, np.float32), pa.float32()),
+            "reward": pa.array(np.asarray(episode.rewards, np.float32)),
+            "terminated": pa.array(last & success),
+            "truncated": pa.array(last & (not success)),
+        }
+        for key, frames in episode.images.items():
+            columns[key] = _fixed_list(np.asarray(frames, np.uint8), pa.uint8())
+        table = pa.table(columns)
+        sink = pa.BufferOutputStream()
+        pq.write_table(table, sink)
+        _atomic_write_bytes(self.root / name, sink.getvalue().to_pybytes())
+        entry = {**episode.meta, "index": index, "file": name, "length": n}
+        self.episodes.append(entry)
+        self._write_manifest()
+        return entry
+
+
+def load_episodes(path: str | os.PathLike[str]) -> list[Episode]:
+    """Read every episode listed in ``path/manifest.json`` (in order)."""
+    store = DemoStore(path)
+    size = store.manifest.get("image_size")
+    out = []
+    for entry in store.episodes:
+        table = pq.read_table(store.root / entry["file"])
+        n = table.num_rows
+
+        def column(
+            name: str, dtype: type, shape: tuple[int, ...], table: pa.Table = table, n: int = n
+        ) -> np.ndarray:
+            values = table.column(name).combine_chunks().flatten().to_numpy(zero_copy_only=False)
+            return values.astype(dtype).reshape((n, *shape))
+
+        images = {}
+        for key in IMAGE_KEYS:
+            if key in table.column_names:
+                images[key] = column(key, np.uint8, (size, size, 3))
+        out.append(
+            Episode(
+                states=column("state", np.float32, (store.manifest["state_dim"],)),
+                actions=column("action", np.float32, (7,)),
+                rewards=table.column("reward").to_numpy().astype(np.float32),
+                images=images,
+                meta=dict(entry),
+            )
+        )
+    return out
+
+
+def chunk_dataset(episodes: Sequence[Episode], horizon: int = 16) -> tuple[np.ndarray, np.ndarray]:
+    """Every (state, next-``horizon``-actions) pair of ``episodes``.
+
+    Returns:
+        states: ``(N, D)`` float32, N = total steps over all episodes.
+        action_chunks: ``(N, horizon, 7)`` float32; past an episode's end the last action repeats.
+    """
+    if horizon < 1:
+        raise ValueError("horizon must be >= 1")
+    if not episodes:
+        raise ValueError("no episodes")
+    states, chunks = [], []
+    for ep in episodes:
+        n = len(ep)
+        if n == 0:
+            continue
+        idx = np.minimum(np.arange(n)[:, None] + np.arange(horizon)[None, :], n - 1)  # (n, H)
+        states.append(np.asarray(ep.states, np.float32))
+        chunks.append(np.asarray(ep.actions, np.float32)[idx])
+    return np.concatenate(states), np.concatenate(chunks)
+
+
+def record_demos(
+    task: str,
+    n: int,
+    out_dir: str | os.PathLike[str],
+    *,
+    seed: int = 0,
+    obs_mode: str = "state",
+    image_size: int = 84,
+    shift: bool = False,
+    max_attempts: int | None = None,
+    progress: bool = True,
+    expert_kwargs: dict[str, Any] | None = None,
+) -> DemoStore:
+    """Record ``n`` successful expert episodes from the ID region and append them to the store.
+
+    Attempt ``k`` (counted over the store's whole life, so appending continues the seed sequence)
+    resets with seed ``seed + k``; the placement is drawn from the ID region with that seed.
+    Failed attempts are not stored (their seeds are listed in the manifest).
+    """
+    from unisteer.envs.experts import make_expert
+    from unisteer.envs.registry import make
+
+    if n < 0:
+        raise ValueError("n must be >= 0")
+    expert_kwargs = dict(expert_kwargs or {})
+    env = make(task, obs_mode=obs_mode, shift=shift, image_size=image_size)
+    header = {
+        "task": task,
+        "obs_mode": obs_mode,
+        "image_size": image_size if obs_mode == "image" else None,
+        "state_dim": env.state_dim,
+        "action_dim": 7,
+        "shift": shift,
+        "shift_scale": env.config.shift_scale if shift else 0.0,
+        "control_hz": env.config.control_hz,
+        "seed": seed,
+        "expert": expert_kwargs,
+    }
+    store = DemoStore(out_dir, header=header)
+    store.manifest.setdefault("failed_seeds", [])
+    expert = make_expert(task, **expert_kwargs)
+    limit = max_attempts if max_attempts is not None else max(10, 3 * n)
+    done = attempts = 0
+    bar = tqdm(total=n, desc=f"demos {task}", disable=not progress)
+    while done < n:
+        if attempts >= limit:
+            raise RuntimeError(f"{task}: only {done}/{n} successful demos after {attempts} attempts")
+        attempts += 1
+        ep_seed = seed + store.note_attempt()
+        episode = _rollout(env, expert, ep_seed)
+        if episode.meta["success"]:
+            store.append(episode)
+            done += 1
+            bar.update(1)
+        else:
+            store.manifest["failed_seeds"].append(ep_seed)
+    bar.close()
+    env.close()
+    return store
+
+
+def _rollout(env: Any, expert: Any, seed: int) -> Episode:
+    obs, _ = env.reset(seed=seed)
+    expert.reset(env)
+    states, actions, rewards = [], [], []
+    images: dict[str, list[np.ndarray]] = {k: [] for k in IMAGE_KEYS if k in obs}
+    while True:
+        states.append(env.state_vector())
+        for key in images:
+            images[key].append(obs[key])
+        action = expert.act(env)
+        obs, reward, terminated, truncated, _ = env.step(action)
+        actions.append(action)
+        rewards.append(reward)
+        if terminated or truncated:
+            break
+    meta = {"seed": seed, "placement": dict(env.placement), "success": bool(terminated)}
+    return Episode(
+        states=np.stack(states).astype(np.float32),
+        actions=np.stack(actions).astype(np.float32),
+        rewards=np.asarray(rewards, np.float32),
+        images={k: np.stack(v) for k, v in images.items()},
+        meta=meta,
+    )

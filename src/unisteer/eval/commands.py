@@ -1,0 +1,54 @@
+"""``unisteer eval``: run the 20-trial protocol and print the ID / OOD / Overall table."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``eval`` sub-command."""
+    from unisteer.envs.registry import TASKS
+
+    p = subparsers.add_parser(
+        "eval",
+        help="evaluate a policy with the 20-trial ID/OOD protocol",
+        description="Run the paper's protocol (10 fixed placements x 2, 8 ID + 2 OOD; fold_towel: "
+        "20 consecutive trials) under the deployment shift and print the success table.",
+    )
+    p.add_argument("--task", required=True, choices=sorted(TASKS))
+    p.add_argument(
+        "--policy",
+        default="expert",
+        help="'expert', 'expert:N' (N-step chunks), another registered name[:arg], "
+        "or a checkpoint path (needs a registered 'checkpoint' loader)",
+    )
+    p.add_argument("--obs-mode", choices=("state", "image"), default="state")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-shift", action="store_true", help="evaluate in demonstration conditions")
+    p.add_argument("--shift-scale", type=float, default=None, help="override the task's shift magnitude")
+    p.add_argument("--json", action="store_true", help="print the full report as JSON")
+    p.add_argument("--video", type=Path, default=None, metavar="DIR", help="write one mp4 per trial")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from unisteer.eval.agents import load_policy
+    from unisteer.eval.protocol import evaluate
+
+    agent = load_policy(args.policy, task=args.task, obs_mode=args.obs_mode, seed=args.seed)
+    overrides = {} if args.shift_scale is None else {"shift_scale": args.shift_scale}
+    report = evaluate(
+        args.task,
+        agent,
+        obs_mode=args.obs_mode,
+        shift=not args.no_shift,
+        seed=args.seed,
+        video_dir=args.video,
+        progress=not args.no_progress,
+        policy_name=args.policy,
+        **overrides,
+    )
+    print(report.to_json(indent=1) if args.json else report.to_markdown())
+    return 0

@@ -1,0 +1,194 @@
+"""The 20-trial evaluation protocol (paper §5.1) and its report.
+
+Position-based tasks: 10 fixed placements (8 ID, 2 OOD), each run twice; reported as ID (16
+trials), OOD (4) and Overall (20). fold_towel: 20 consecutive trials, Overall only. The trials
+come from the task (``task_class(task).eval_trials(seed=...)``), so this loop has no per-task code.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+import gymnasium
+import numpy as np
+from tqdm import tqdm
+
+from unisteer.envs import ID, OOD, execute_chunk, make, task_class
+from unisteer.envs.base import GripperTaskEnv
+from unisteer.envs.layouts import Trial
+
+VIDEO_SIZE = 240
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """What :func:`evaluate` drives.
+
+    ``reset(env)`` is called at the start of every episode; ``act_chunk(obs, env)`` returns the
+    next ``(n, 7)`` actions, executed open loop (the expert returns a short chunk, a flow policy
+    its 16-step chunk). ``env`` is passed for privileged agents (experts); learned policies should
+    use ``obs`` only.
+    """
+
+    def reset(self, env: gymnasium.Env) -> None: ...
+
+    def act_chunk(self, obs: dict[str, np.ndarray], env: gymnasium.Env) -> np.ndarray: ...
+
+
+@dataclass
+class TrialRecord:
+    """Outcome of one trial."""
+
+    index: int
+    split: str
+    placement_index: int
+    placement: dict[str, float]
+    seed: int
+    success: bool
+    steps: int
+    seconds: float
+    chunks: int
+    n_clipped: int
+    video: str | None = None
+
+
+def _rate(records: list[TrialRecord]) -> float | None:
+    return float(np.mean([r.success for r in records])) if records else None
+
+
+@dataclass
+class EvalReport:
+    """All trial records plus ID / OOD / Overall success fractions (None for an empty split)."""
+
+    task: str
+    policy: str
+    obs_mode: str
+    shift: bool
+    report_splits: bool
+    trials: list[TrialRecord] = field(default_factory=list)
+
+    @property
+    def id(self) -> float | None:
+        return _rate([t for t in self.trials if t.split == ID]) if self.report_splits else None
+
+    @property
+    def ood(self) -> float | None:
+        return _rate([t for t in self.trials if t.split == OOD]) if self.report_splits else None
+
+    @property
+    def overall(self) -> float | None:
+        return _rate(self.trials)
+
+    def split_counts(self) -> dict[str, tuple[int, int]]:
+        """``split -> (successes, trials)`` for the splits this task reports."""
+        groups = {"Overall": self.trials}
+        if self.report_splits:
+            groups = {
+                "ID": [t for t in self.trials if t.split == ID],
+                "OOD": [t for t in self.trials if t.split == OOD],
+                **groups,
+            }
+        return {k: (sum(t.success for t in v), len(v)) for k, v in groups.items()}
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "task": self.task,
+            "policy": self.policy,
+            "obs_mode": self.obs_mode,
+            "shift": self.shift,
+            "id": self.id,
+            "ood": self.ood,
+            "overall": self.overall,
+            "trials": [asdict(t) for t in self.trials],
+        }
+
+    def to_json(self, **kwargs: Any) -> str:
+        return json.dumps(self.to_dict(), **kwargs)
+
+    def to_markdown(self) -> str:
+        rows = ["| Task | Policy | Split | Success | Trials |", "|---|---|---|---:|---:|"]
+        for split, (ok, n) in self.split_counts().items():
+            rows.append(f"| {self.task} | {self.policy} | {split} | {100 * ok / max(n, 1):.1f}% | {ok}/{n} |")
+        return "\n".join(rows)
+
+
+def evaluate(
+    task: str,
+    agent: Agent,
+    *,
+    obs_mode: str = "state",
+    shift: bool = True,
+    seed: int = 0,
+    trials: list[Trial] | None = None,
+    video_dir: str | Path | None = None,
+    progress: bool = True,
+    policy_name: str = "agent",
+    image_size: int = 84,
+    **env_overrides: Any,
+) -> EvalReport:
+    """Run the task's evaluation protocol with ``agent``.
+
+    Args:
+        task: registered task name.
+        agent: see :class:`Agent`.
+        obs_mode: ``"state"`` or ``"image"``.
+        shift: evaluate under the deployment shift (the paper's setting; default True).
+        seed: trial ``k`` resets with ``seed + k`` (placements are fixed by the task).
+        trials: override the protocol's trial list (e.g. a subset, or many random placements).
+        video_dir: if given, write one mp4 of the side camera per trial there.
+        progress: show a progress bar.
+        policy_name: label for the report.
+        image_size: camera resolution in image mode.
+        env_overrides: task config overrides passed to ``make`` (e.g. ``shift_scale=0.5``).
+    """
+    cls = task_class(task)
+    trials = trials if trials is not None else cls.eval_trials(seed=seed)
+    env = make(task, obs_mode=obs_mode, shift=shift, image_size=image_size, **env_overrides)
+    report = EvalReport(task, policy_name, obs_mode, shift, cls.protocol.report_splits)
+    out = Path(video_dir) if video_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    for trial in tqdm(trials, desc=f"eval {task}", disable=not progress):
+        report.trials.append(_run_trial(env, agent, trial, out))
+    env.close()
+    return report
+
+
+def _run_trial(env: GripperTaskEnv, agent: Agent, trial: Trial, video_dir: Path | None) -> TrialRecord:
+    obs, _ = env.reset(seed=trial.seed, options={"placement": trial.placement})
+    agent.reset(env)
+    frames: list[np.ndarray] = []
+
+    def grab(u: GripperTaskEnv) -> None:
+        frames.append(u.render_camera("side", VIDEO_SIZE))
+
+    on_step = grab if video_dir is not None else None
+    if on_step is not None:
+        grab(env)
+    chunks, terminated, truncated, info = 0, False, False, {}
+    while not (terminated or truncated):
+        result = execute_chunk(env, agent.act_chunk(obs, env), on_step=on_step)
+        obs, terminated, truncated, info = result.obs, result.terminated, result.truncated, result.info
+        chunks += 1
+    video = None
+    if video_dir is not None:
+        import imageio.v2 as imageio
+
+        video = str(video_dir / f"{env.name}_trial{trial.index:02d}_{trial.split}.mp4")
+        imageio.mimwrite(video, frames, fps=int(env.config.control_hz), macro_block_size=1)
+    return TrialRecord(
+        index=trial.index,
+        split=trial.split,
+        placement_index=trial.placement_index,
+        placement=dict(trial.placement),
+        seed=trial.seed,
+        success=bool(terminated),
+        steps=env.step_count,
+        seconds=env.step_count / env.config.control_hz,
+        chunks=chunks,
+        n_clipped=int(info.get("n_clipped", 0)),
+        video=video,
+    )

@@ -1,0 +1,80 @@
+"""Demo store: append episode by episode, survive a crash, read back without unisteer."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from unisteer.envs import demos
+from unisteer.envs.demos import Episode, chunk_dataset, load_episodes, record_demos
+
+TASK = "insert_square"  # the quickest expert
+
+
+def test_record_append_and_read_back(tmp_path):
+    store = record_demos(TASK, 2, tmp_path, seed=5, progress=False)
+    assert [e["seed"] for e in store.episodes] == [5, 6]
+    record_demos(TASK, 1, tmp_path, seed=5, progress=False)  # appends, continues the seed sequence
+    manifest = json.loads((tmp_path / "manifest.json").read_text())
+    assert [e["seed"] for e in manifest["episodes"]] == [5, 6, 7]
+    episodes = load_episodes(tmp_path)
+    assert len(episodes) == 3 and all(e.meta["success"] for e in episodes)
+    # readable with plain pyarrow, schema as documented
+    table = pq.read_table(tmp_path / manifest["episodes"][0]["file"])
+    assert table.column_names == ["step", "state", "action", "reward", "terminated", "truncated"]
+    actions = np.stack(table.column("action").to_pylist())
+    np.testing.assert_allclose(actions, episodes[0].actions)
+    assert table.column("terminated").to_pylist()[-1] and table.column("reward").to_pylist()[-1] == 1.0
+    # demonstrations come from the ID region, in demo conditions
+    from unisteer.envs import TASKS
+
+    assert all(TASKS[TASK].id_region.contains(e.meta["placement"]) for e in episodes)
+    assert manifest["shift"] is False
+
+
+def test_store_refuses_a_different_task(tmp_path):
+    record_demos(TASK, 1, tmp_path, progress=False)
+    with pytest.raises(ValueError, match="task"):
+        record_demos("stack_blocks", 1, tmp_path, progress=False)
+
+
+def test_crash_loses_only_the_episode_in_progress(tmp_path, monkeypatch):
+    real = demos._rollout
+    calls = {"n": 0}
+
+    def crashing(env, expert, seed):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt("simulated crash mid-episode")
+        return real(env, expert, seed)
+
+    monkeypatch.setattr(demos, "_rollout", crashing)
+    with pytest.raises(KeyboardInterrupt):
+        record_demos(TASK, 5, tmp_path, progress=False)
+    episodes = load_episodes(tmp_path)
+    assert len(episodes) == 2
+    assert not list(tmp_path.glob("*.tmp"))
+    monkeypatch.setattr(demos, "_rollout", real)
+    record_demos(TASK, 1, tmp_path, progress=False)
+    assert len(load_episodes(tmp_path)) == 3
+
+
+def test_image_store_round_trip(tmp_path):
+    record_demos(TASK, 1, tmp_path, obs_mode="image", image_size=16, progress=False)
+    (ep,) = load_episodes(tmp_path)
+    assert ep.images["side"].shape == (len(ep), 16, 16, 3) and ep.images["side"].dtype == np.uint8
+    assert ep.states.shape[1] == json.loads((tmp_path / "manifest.json").read_text())["state_dim"]
+
+
+def test_chunk_dataset_pads_with_last_action():
+    actions = np.arange(5 * 7, dtype=np.float32).reshape(5, 7)
+    ep = Episode(states=np.zeros((5, 3), np.float32), actions=actions, rewards=np.zeros(5, np.float32))
+    states, chunks = chunk_dataset([ep, ep], horizon=4)
+    assert states.shape == (10, 3) and chunks.shape == (10, 4, 7) and chunks.dtype == np.float32
+    np.testing.assert_array_equal(chunks[0], actions[0:4])
+    np.testing.assert_array_equal(chunks[3], actions[[3, 4, 4, 4]])
+    np.testing.assert_array_equal(chunks[4], actions[[4, 4, 4, 4]])
+    np.testing.assert_array_equal(chunks[5], actions[0:4])
