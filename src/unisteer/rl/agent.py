@@ -177,11 +177,12 @@ class SACAgent:
         """
         if num_updates < 1:
             raise ValueError(f"num_updates must be >= 1, got {num_updates}")
-        sums: dict[str, torch.Tensor] = {}
+        history: dict[str, list[torch.Tensor | float]] = {}
         for _ in range(num_updates):
             for k, v in self._update(buffer.sample(self.cfg.batch_size)).items():
-                sums[k] = sums[k] + v if k in sums else v.clone()
-        out = {k: float(v) / num_updates for k, v in sums.items()}
+                history.setdefault(k, []).append(v)
+        out = {k: float(torch.stack([torch.as_tensor(x) for x in vs]).double().mean())
+               for k, vs in history.items()}
         out["train/num_updates"] = float(self.num_updates)
         out["train/updates_this_call"] = float(num_updates)
         return out

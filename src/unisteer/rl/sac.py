@@ -151,10 +151,10 @@ def update_temperature(
 
 @torch.no_grad()
 def soft_update(target: nn.Module | Iterable[torch.Tensor], online: nn.Module | Iterable[torch.Tensor],
-                tau: float) -> Metrics:
+                tau: float) -> dict[str, float]:
     """Polyak: ``target <- target + tau * (online - target)`` for every parameter, in place.
 
-    Buffers (none in these nets) are copied. Returns ``train/tau`` so the update is visible in logs.
+    Buffers (none in these nets) are copied. Returns ``{"train/tau": tau}`` (a float).
     """
     if isinstance(target, nn.Module) and isinstance(online, nn.Module):
         t_params, o_params = list(target.parameters()), list(online.parameters())
@@ -166,4 +166,4 @@ def soft_update(target: nn.Module | Iterable[torch.Tensor], online: nn.Module | 
         raise ValueError(f"target has {len(t_params)} parameters, online has {len(o_params)}")
     if t_params:
         torch._foreach_lerp_(t_params, o_params, tau)
-    return {"train/tau": torch.tensor(tau)}
+    return {"train/tau": float(tau)}
