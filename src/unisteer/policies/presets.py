@@ -23,7 +23,7 @@ def cpu(**overrides: Any) -> FlowMatchingPolicyConfig:
         cnn_features=(16, 16, 16, 16),
         batch_size=128,
         train_steps=3000,
-        lr=1e-3,
+        lr=3e-3,
         warmup_steps=100,
     )
     return FlowMatchingPolicyConfig(**{**base, **overrides})

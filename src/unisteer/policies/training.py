@@ -49,8 +49,8 @@ class TrainResult:
 
     @property
     def initial_loss(self) -> float:
-        """Mean loss over the first 5% of steps (at least one)."""
-        return self.mean_loss(0, max(1, len(self.losses) // 20))
+        """Mean loss over the first steps (10, or 10% of the run if shorter; at least one)."""
+        return self.mean_loss(0, max(1, min(10, len(self.losses) // 10)))
 
     @property
     def final_loss(self) -> float:
