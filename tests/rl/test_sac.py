@@ -215,3 +215,15 @@ def test_image_encoder_path_trains_cnn_and_keeps_a_target_copy() -> None:
     expected = wt0 + 0.005 * (w1 - wt0)
     torch.testing.assert_close(agent.encoder_target.cnn.convs[0].weight, expected, rtol=0, atol=1e-7)
     assert agent.act(buf.sample(3)["obs"]).shape == (3, *NOISE_SHAPE)
+
+
+@pytest.mark.slow
+def test_compiled_agent_matches_eager(buffer) -> None:
+    """cfg.compile=True (torch.compile of actor.squash and the critics) gives the eager metrics."""
+    eager, compiled = make_agent(), make_agent(tiny_config(compile=True))
+    buf_state = copy.deepcopy(buffer.state_dict())
+    m_eager = eager.update_many(buffer, 2)
+    buffer.load_state_dict(buf_state)
+    m_comp = compiled.update_many(buffer, 2)
+    for k, v in m_eager.items():
+        assert m_comp[k] == pytest.approx(v, rel=1e-4, abs=1e-5), k

@@ -97,9 +97,15 @@ class NoiseActor(nn.Module):
             :class:`ActorOutput` ``(z (B, H, A), log_prob (B,), mean_z (B, H, A))``; ``mean_z`` is the
             deterministic output ``b * tanh(mu)``.
         """
+        shape = (features.shape[0], self.noise_dim)
+        eps = torch.randn(shape, generator=generator, dtype=torch.float32, device=features.device)
+        return self.squash(features, eps)
+
+    def squash(self, features: torch.Tensor, eps: torch.Tensor) -> ActorOutput:
+        """:meth:`forward` with the standard-normal draw ``eps: (B, H*A)`` given (a pure function of
+        its inputs, so it can be ``torch.compile``-d; the RNG call stays outside)."""
         mu, log_std = self.dist_params(features)
         std = log_std.exp()
-        eps = torch.randn(mu.shape, generator=generator, dtype=mu.dtype, device=mu.device)
         u = mu + std * eps
         # log N(u; mu, std) = -eps^2/2 - log std - log sqrt(2 pi), with eps = (u - mu) / std exactly.
         log_prob = (

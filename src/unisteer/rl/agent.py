@@ -89,7 +89,7 @@ class SACAgent:
         )
         self.temperature_optimizer = _adam([self.log_alpha], cfg.temperature_lr, fused=fused)
         if cfg.compile:  # in place: parameters and state_dict keys are shared with the eager modules
-            self.actor.net.compile()
+            self.actor.squash = torch.compile(self.actor.squash)  # RNG draw stays eager
             self.critic.compile()
             self.critic_target.compile()
         self.generator = torch.Generator(device=self.device)
