@@ -151,7 +151,7 @@ def control_latency(agent: SACAgent, decode: Callable[[dict, torch.Tensor], torc
 
 
 def summarise(rates: list[float]) -> dict[str, float]:
-    return {"median": statistics.median(rates), "min": min(rates), "max": max(rates), "rounds": rates}
+    return {"best": max(rates), "median": statistics.median(rates), "min": min(rates), "rounds": rates}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -189,12 +189,14 @@ def main(argv: list[str] | None = None) -> int:
         k = updates_per_round.get(preset, 4)
         rates = throughput(contenders, k, args.rounds, order_seed=0)
         peer = rates["stable-baselines3 SAC"]
+        peer_best = max(peer)
         results[preset] = {
             "updates_per_round": k,
             "compile_time_s": compile_s,
             "contenders": {
                 name: {**summarise(r),
-                       "ratio_vs_sb3_median": statistics.median(a / b for a, b in zip(r, peer, strict=True))}
+                       "ratio_vs_sb3_median": statistics.median(a / b for a, b in zip(r, peer, strict=True)),
+                       "ratio_vs_sb3_best": max(r) / peer_best}
                 for name, r in rates.items()
             },
         }
@@ -233,16 +235,19 @@ def render_markdown(r: dict[str, Any]) -> str:
         f"{m['loadavg_start'][0]:.2f}, at end {m['loadavg_end'][0]:.2f} (other jobs share these cores).", "",
         f"Batch {r['settings']['batch']}, observation {r['settings']['obs_dim']} (state), "
         "noise 16 x 7 = 112, "
-        "2 critics; every update = critic + actor + temperature + Polyak. Median over "
-        f"{r['settings']['rounds']} alternating rounds (min-max in brackets); "
-        "ratio = median of per-round ratios.", "",
-        "| preset | hidden | learner | updates/s | ratio vs SB3 |", "|---|---|---|---|---|",
+        "2 critics; every update = critic + actor + temperature + Polyak. "
+        f"{r['settings']['rounds']} rounds, contenders alternating in shuffled order. "
+        "Other jobs share the 2 cores and a 2-thread run slows many-fold when they are busy, so the best "
+        "(least disturbed) round is the headline; the median of per-round ratios is given beside it.", "",
+        "| preset | hidden | learner | best round, updates/s | median (min) | ratio vs SB3, best | "
+        "ratio vs SB3, median of rounds |", "|---|---|---|---|---|---|---|",
     ]
     for preset, res in r["throughput"].items():
         hidden = "x".join(str(h) for h in get_preset(preset).critic_hidden_dims)
         for name, c in res["contenders"].items():
-            lines.append(f"| {preset} | {hidden} | {name} | {c['median']:.1f} "
-                         f"({c['min']:.1f}-{c['max']:.1f}) | {c['ratio_vs_sb3_median']:.2f}x |")
+            lines.append(f"| {preset} | {hidden} | {name} | {c['best']:.1f} | {c['median']:.1f} "
+                         f"({c['min']:.1f}) | {c['ratio_vs_sb3_best']:.2f}x "
+                         f"| {c['ratio_vs_sb3_median']:.2f}x |")
     comp = {p: res["compile_time_s"] for p, res in r["throughput"].items()
             if res["compile_time_s"] is not None}
     if comp:
