@@ -123,7 +123,7 @@ class PickPlaceExpert:
     def reset(self, env: gymnasium.Env | None = None) -> None:
         """Forget the previous episode (called automatically when a new episode is detected)."""
         self._rng = np.random.default_rng(self.config.seed)
-        self._buffer: deque[np.ndarray] = deque()
+        self._buffer: deque[Goal] = deque()
         self._retreat = 0
         self._last_step = -1
 
@@ -134,16 +134,18 @@ class PickPlaceExpert:
             self._buffer.clear()
             self._retreat = 0
         self._last_step = u.step_count
-        action = self._waypoint(u, self.decide(u))
+        # the delay applies to the decision (what the expert saw); the waypoint is taken from the
+        # current target, so a late reaction still moves smoothly
+        self._buffer.append(self.decide(u))
+        if len(self._buffer) == 1:
+            for _ in range(self.config.reaction_delay):
+                self._buffer.append(self._buffer[0])
+        action = self._waypoint(u, self._buffer.popleft())
         if self.config.action_noise > 0:
             noise = self._rng.normal(0.0, self.config.action_noise, 4)
             action[:3] += noise[:3]
             action[5] += 5.0 * noise[3]
-        self._buffer.append(action)
-        if len(self._buffer) == 1:
-            for _ in range(self.config.reaction_delay):
-                self._buffer.append(action.copy())
-        return self._buffer.popleft()
+        return action
 
     def plan_chunk(self, env: gymnasium.Env, horizon: int = 16) -> np.ndarray:
         """What the expert would do over the next ``horizon`` steps: ``(horizon, 7)`` float64.
