@@ -132,3 +132,19 @@ def test_gymnasium_make(task):
     env = gymnasium.make(GYM_IDS[task])
     obs, _ = env.reset(seed=0)
     assert obs["state"].shape == (env.unwrapped.state_dim,)
+
+
+def test_expert_takes_over_mid_episode(task):
+    """A 'failing policy' wanders above the scene for a while, then the expert takes over."""
+    env = make(task, seed=11)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        env.step(
+            np.r_[rng.uniform(-0.15, 0.15, 2), rng.uniform(0.1, 0.2), 0, 0, rng.uniform(-1, 1), rng.uniform()]
+        )
+    expert = make_expert(task)
+    while True:
+        _, _, terminated, truncated, _ = env.step(expert.act(env))
+        if terminated or truncated:
+            break
+    assert terminated
