@@ -65,6 +65,7 @@ def test_snapshot_round_trip_continues_sampling_identically(tmp_path) -> None:
     buf.save(tmp_path / "demo.npz")
     loaded = DemoBuffer.load(tmp_path / "demo.npz")
     assert isinstance(loaded, DemoBuffer) and len(loaded) == 20 and loaded.ptr == buf.ptr
+    assert isinstance(ReplayBuffer.load(tmp_path / "demo.npz"), DemoBuffer)  # the saved kind wins
     x, y = buf.sample(8), loaded.sample(8)
     for k in ("reward", "z", "action_h", "inversion_error", "terminated"):
         torch.testing.assert_close(x[k], y[k])

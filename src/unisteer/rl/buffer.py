@@ -222,10 +222,13 @@ class ReplayBuffer:
         def dec(spec: Mapping[str, Any]) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
             return {k: (tuple(s), np.dtype(d)) for k, (s, d) in spec.items()}
 
-        if cls is DemoBuffer:
+        kind = {"ReplayBuffer": ReplayBuffer, "DemoBuffer": DemoBuffer}.get(header["kind"])
+        if kind is None or not issubclass(kind, cls):
+            raise TypeError(f"saved buffer is a {header['kind']}, cannot load it as {cls.__name__}")
+        if kind is DemoBuffer:
             return DemoBuffer(capacity, dec(header["obs_spec"]), tuple(header["noise_shape"]), **kwargs)
-        return cls(capacity, dec(header["obs_spec"]), tuple(header["noise_shape"]),
-                   extra_spec=dec(header["extra_spec"]), **kwargs)
+        return kind(capacity, dec(header["obs_spec"]), tuple(header["noise_shape"]),
+                    extra_spec=dec(header["extra_spec"]), **kwargs)
 
     @classmethod
     def from_journal(
