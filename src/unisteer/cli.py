@@ -15,6 +15,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "unisteer.flow.commands",  # bench inversion
     "unisteer.envs.commands",  # demos
     "unisteer.eval.commands",  # eval
+    "unisteer.adapt.commands",  # pretrain, adapt
     "unisteer.demo",  # demo
 )
 

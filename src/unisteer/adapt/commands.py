@@ -1,0 +1,125 @@
+"""``unisteer pretrain`` and ``unisteer adapt``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import fields
+from pathlib import Path
+
+import torch
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    from unisteer.envs.registry import TASKS
+
+    p.add_argument("--task", required=True, choices=sorted(TASKS))
+    p.add_argument("--runs", type=Path, default=Path("runs"), help="cache of demos and base policies")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest for these small nets)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def run_pretrain(args: argparse.Namespace) -> int:
+    from unisteer.adapt.pretrain import PretrainSpec, pretrain
+
+    torch.set_num_threads(args.threads)
+    spec = PretrainSpec(args.task, args.n_demos, args.preset, args.seed, args.steps)
+    out = pretrain(spec, runs_dir=args.runs, force=args.force, progress=not args.no_progress)
+    print(json.dumps({"checkpoint": str(out), **json.loads((out / "pretrain.json").read_text())}))
+    return 0
+
+
+def _parse_value(text: str):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return text
+
+
+def build_config(args: argparse.Namespace):
+    """An :class:`AdaptConfig` from the flags and ``--set key=value`` overrides (``human.key=...``)."""
+    from unisteer.adapt.config import AdaptConfig
+
+    data = AdaptConfig(task=args.task, method=args.method, seed=args.seed).to_dict()
+    if args.budget is not None:
+        data["total_env_steps"] = args.budget
+    for item in args.set or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set expects key=value, got {item!r}")
+        target = data
+        *parents, leaf = key.split(".")
+        for name in parents:
+            if name not in target or not isinstance(target[name], dict):
+                raise SystemExit(f"--set: unknown group {name!r} in {key!r}")
+            target = target[name]
+        if leaf not in target:
+            known = sorted(f.name for f in fields(AdaptConfig))
+            raise SystemExit(f"--set: unknown field {key!r}; AdaptConfig fields: {known}")
+        target[leaf] = _parse_value(value)
+    return AdaptConfig.from_dict(data)
+
+
+def run_adapt(args: argparse.Namespace) -> int:
+    from unisteer.adapt.loop import Adaptation
+
+    torch.set_num_threads(args.threads)
+    cfg = build_config(args)
+    out = args.out or Path(args.runs) / "adapt" / f"{cfg.task}-{cfg.method}-seed{cfg.seed}"
+    run = Adaptation(
+        cfg,
+        out,
+        runs_dir=args.runs,
+        resume=args.resume,
+        progress=not args.no_progress,
+        tensorboard=args.tensorboard,
+    )
+    try:
+        summary = run.run()
+    finally:
+        run.close()
+    init, final = summary["initial"], summary["final"]
+    print("| policy | ID | OOD | Overall |\n|---|---|---|---|")
+    for name, rec in (("initial", init), (cfg.method, final)):
+        cells = [rec.get(f"eval/{s}") for s in ("id", "ood", "overall")]
+        print(f"| {name} | " + " | ".join("-" if c is None else f"{100 * c:.1f}%" for c in cells) + " |")
+    print(
+        json.dumps(
+            {
+                "run_dir": str(out),
+                "env_steps": summary["env_steps"],
+                "policy_frozen": summary["policy_frozen"],
+            }
+        )
+    )
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("pretrain", help="fit the frozen base policy to a task's demonstrations")
+    _add_common(p)
+    p.add_argument("--n-demos", type=int, default=30)
+    p.add_argument("--preset", default="cpu", help="FlowMatchingPolicy preset (cpu, default)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--steps", type=int, default=None, help="gradient steps (default: the preset's)")
+    p.add_argument("--force", action="store_true", help="retrain even if a checkpoint exists")
+    p.set_defaults(func=run_pretrain)
+
+    a = sub.add_parser("adapt", help="adapt the frozen base policy online (dsrl or unisteer)")
+    _add_common(a)
+    a.add_argument("--method", choices=("dsrl", "unisteer"), default="unisteer")
+    a.add_argument("--seed", type=int, default=0)
+    a.add_argument("--budget", type=int, default=None, help="interaction budget in env steps")
+    a.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="override an AdaptConfig field (JSON value), e.g. --set noise_bound=2.5 "
+        "--set human.deviation_threshold=0.05",
+    )
+    a.add_argument(
+        "--out", type=Path, default=None, help="run directory (default runs/adapt/<task>-<method>-seed<seed>)"
+    )
+    a.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    a.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events")
+    a.set_defaults(func=run_adapt)

@@ -1,0 +1,133 @@
+"""Configuration of one adaptation run (``unisteer adapt``); every field documented once here."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields, replace
+from typing import Any
+
+from unisteer.human.simulated import SimulatedHumanConfig
+
+METHODS = ("dsrl", "unisteer")
+SCHEDULES = ("sft_then_rl", "rl_then_sft", "sft_only", "rl_only")
+SUPERVISIONS = ("fixed_point", "anderson", "optimize", "direct")
+
+
+@dataclass
+class AdaptConfig:
+    """One online adaptation run of a frozen base policy on one task."""
+
+    task: str = "pick_spoon"
+    """Registered task name (``unisteer.envs.TASKS``)."""
+    method: str = "unisteer"
+    """``dsrl`` (noise-space SAC, no human) or ``unisteer`` (SAC + inverted human corrections)."""
+    seed: int = 0
+    """Seeds the actor/critic, the noise draws, the training placements and the simulated human."""
+    # --- base policy -------------------------------------------------------------------------
+    policy_preset: str = "cpu"
+    """Preset of the built-in FlowMatchingPolicy pretrained on the demonstrations."""
+    n_demos: int = 30
+    """Demonstrations the base policy is pretrained on (the paper warms pi0 up on 30)."""
+    policy_seed: int = 0
+    """Seed of the base policy's pretraining (fixed across adaptation seeds: one frozen policy)."""
+    # --- interaction budget ------------------------------------------------------------------
+    total_env_steps: int = 20_000
+    """Robot control steps (30 Hz) allowed, whoever acts; the run stops at the first episode end
+    past it."""
+    episodes_per_round: int = 8
+    """Episodes per adaptation round (the unit of Figure 3a; DAgger collects 8 per round)."""
+    warmup_episodes: int = 4
+    """Initial episodes with ``z ~ N(0, I)`` and no updates (DSRL's warm-up)."""
+    ood_fraction: float = 0.2
+    """Probability that a training episode starts from the OOD region (the eval protocol has 20 %)."""
+    eval_every_rounds: int = 1
+    """Run the 20-trial protocol after every this many rounds (and before the first, and at the end)."""
+    # --- learner -----------------------------------------------------------------------------
+    sac_preset: str = "cpu"
+    """Noise actor / critic preset (``cpu`` or ``paper``)."""
+    noise_bound: float = 2.0
+    """b: the actor's noise is ``b * tanh(u)``; overrides the preset (DSRL's action_magnitude)."""
+    utd_ratio: int = 2
+    """SAC updates per executed chunk (overrides the preset)."""
+    # --- UniSteer ----------------------------------------------------------------------------
+    schedule: str = "sft_then_rl"
+    """Per update step: ``sft_then_rl`` (Algorithm 1), ``rl_then_sft``, ``sft_only``, ``rl_only``."""
+    supervision: str = "fixed_point"
+    """How corrections supervise the actor: noise targets from ``fixed_point`` (paper, M = 16),
+    ``anderson`` or ``optimize`` inversion, or ``direct`` action supervision through the decoder."""
+    inversion_iters: int = 16
+    """M for the inversion (Adam steps for ``optimize``)."""
+    sft_lr: float = 6e-5
+    """Adam learning rate of the actor-SFT step (paper: 6e-5)."""
+    sft_batch_size: int = 64
+    """Demo-buffer rows per SFT step."""
+    sft_updates_per_chunk: int = 2
+    """SFT steps per executed chunk once the demo buffer is non-empty."""
+    target_clip: float = 0.98
+    """Noise targets are clamped to ``+- target_clip * b`` (the actor cannot reach beyond ``b``);
+    the action error left by the clamp is measured and logged."""
+    pure_human_per_round: int = 1
+    """Pure human trajectories (takeover from the first chunk) at the start of each round."""
+    human: SimulatedHumanConfig = field(default_factory=SimulatedHumanConfig)
+    """The simulated human's takeover rule and imperfections (``unisteer`` only)."""
+    # --- environment -------------------------------------------------------------------------
+    obs_mode: str = "state"
+    """``state`` (object poses) or ``image`` (two cameras; the policy must be an image policy)."""
+    shift: bool = True
+    """Adapt and evaluate under the task's deployment shift."""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.human, dict):
+            self.human = SimulatedHumanConfig(**self.human)
+        checks = {
+            "method": (self.method, METHODS),
+            "schedule": (self.schedule, SCHEDULES),
+            "supervision": (self.supervision, SUPERVISIONS),
+            "obs_mode": (self.obs_mode, ("state", "image")),
+        }
+        for name, (value, allowed) in checks.items():
+            if value not in allowed:
+                raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+        for name in (
+            "total_env_steps",
+            "episodes_per_round",
+            "eval_every_rounds",
+            "utd_ratio",
+            "inversion_iters",
+            "sft_batch_size",
+            "n_demos",
+        ):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("warmup_episodes", "sft_updates_per_chunk", "pure_human_per_round"):
+            if int(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.ood_fraction <= 1.0:
+            raise ValueError(f"ood_fraction must be in [0, 1], got {self.ood_fraction}")
+        if not self.noise_bound > 0 or not self.sft_lr > 0:
+            raise ValueError("noise_bound and sft_lr must be > 0")
+        if not 0.0 < self.target_clip <= 1.0:
+            raise ValueError(f"target_clip must be in (0, 1], got {self.target_clip}")
+        if self.pure_human_per_round > self.episodes_per_round:
+            raise ValueError("pure_human_per_round cannot exceed episodes_per_round")
+
+    @property
+    def uses_human(self) -> bool:
+        return self.method == "unisteer"
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> AdaptConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown AdaptConfig fields {sorted(unknown)}")
+        return cls(**data)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    def replace(self, **changes: Any) -> AdaptConfig:
+        return replace(self, **changes)

@@ -1,0 +1,103 @@
+"""The frozen flow policy with a chosen initial noise: one encode and one decode per chunk.
+
+``SteeredPolicy`` is the only place where the adaptation code touches the frozen policy. It never
+builds a graph through the policy's weights (they are frozen with ``requires_grad_(False)``), and
+it converts between the environment's units and the decoder's normalised action space:
+
+* observations: the environment's ``{"state": (D,) float32}``; the noise actor and critic see the
+  policy-normalised state (same statistics as the policy's encoder);
+* noise ``z`` and decoded ``x``: ``(H, A)`` in normalised action units;
+* executed action chunks: ``(H, 7)`` in the environment's units (metres, radians, openness).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+from unisteer.flow import FlowDecoder, InversionResult, invert
+from unisteer.policies import FlowMatchingPolicy
+
+NoiseFn = Callable[[Mapping[str, np.ndarray]], torch.Tensor]
+"""``noise_fn(actor_obs) -> z: (1, H, A)`` for one observation."""
+
+
+class SteeredPolicy:
+    """A frozen :class:`FlowMatchingPolicy` driven through its initial noise.
+
+    Args:
+        policy: the pretrained policy; it is put in eval mode and its parameters frozen.
+    """
+
+    def __init__(self, policy: FlowMatchingPolicy) -> None:
+        self.policy = policy.eval().requires_grad_(False)
+        self.decoder: FlowDecoder = policy.decoder()
+        c = policy.config
+        self.horizon, self.action_dim = c.horizon, c.action_dim
+
+    @property
+    def noise_shape(self) -> tuple[int, int]:
+        return (self.horizon, self.action_dim)
+
+    def _state(self, obs: Mapping[str, Any]) -> torch.Tensor:
+        state = torch.as_tensor(np.asarray(obs["state"], np.float32))
+        return state.unsqueeze(0) if state.ndim == 1 else state
+
+    def actor_obs(self, obs: Mapping[str, Any]) -> dict[str, np.ndarray]:
+        """The noise actor's / critic's view of ``obs``: ``{"state": (D,) float32}`` normalised."""
+        with torch.no_grad():
+            s = self.policy.normalize_state(self._state(obs).to(self.policy.dtype))
+        return {"state": s.squeeze(0).float().numpy()}
+
+    def encode(self, obs: Mapping[str, Any]) -> torch.Tensor:
+        """``cond: (B, C)`` for one (or a batch of) observation(s); computed once per chunk."""
+        batch = {
+            k: (np.asarray(v)[None] if k == "state" and np.asarray(v).ndim == 1 else v)
+            for k, v in obs.items()
+        }
+        return self.decoder.encode(batch)
+
+    def decode(self, z: torch.Tensor, cond: torch.Tensor) -> np.ndarray:
+        """``z: (B, H, A)`` normalised noise -> ``(B, H, 7)`` float64 chunks in environment units."""
+        with torch.no_grad():
+            x = self.decoder.decode(z.to(self.policy.dtype), cond)
+            return self.policy.unnormalize_actions(x).double().numpy()
+
+    def normalize_chunk(self, chunk: np.ndarray) -> torch.Tensor:
+        """``(H, 7)`` or ``(B, H, 7)`` environment-unit chunk -> ``(B, H, A)`` normalised tensor."""
+        a = torch.as_tensor(np.asarray(chunk), dtype=self.policy.dtype)
+        a = a.unsqueeze(0) if a.ndim == 2 else a
+        if a.shape[1:] != (self.horizon, self.action_dim):
+            raise ValueError(f"chunk must be (B, {self.horizon}, {self.action_dim}), got {tuple(a.shape)}")
+        return self.policy.normalize_actions(a)
+
+    def invert(self, chunk: np.ndarray, cond: torch.Tensor, **kwargs: Any) -> InversionResult:
+        """Noise target for an environment-unit chunk ``(B, H, 7)``: ``invert(decoder, a_norm, cond)``."""
+        return invert(self.decoder, self.normalize_chunk(chunk), cond, **kwargs)
+
+
+class SteeredAgent:
+    """Evaluation agent (``reset(env)`` / ``act_chunk(obs, env)``) for a steered flow policy.
+
+    ``noise_fn`` chooses the noise from the actor's view of the observation; ``None`` draws
+    ``z ~ N(0, I)`` from a seeded generator (the base policy).
+    """
+
+    def __init__(self, steered: SteeredPolicy, noise_fn: NoiseFn | None = None, *, seed: int = 0) -> None:
+        self.steered = steered
+        self.noise_fn = noise_fn
+        self.generator = torch.Generator().manual_seed(seed)
+
+    def reset(self, env: Any) -> None:  # noqa: ARG002 - part of the agent protocol
+        return None
+
+    def act_chunk(self, obs: Mapping[str, np.ndarray], env: Any) -> np.ndarray:  # noqa: ARG002
+        cond = self.steered.encode(obs)
+        if self.noise_fn is None:
+            z = torch.randn((1, *self.steered.noise_shape), generator=self.generator)
+        else:
+            z = self.noise_fn(self.steered.actor_obs(obs))
+        return self.steered.decode(z, cond)[0]

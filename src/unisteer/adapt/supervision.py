@@ -1,0 +1,62 @@
+"""Supervised updates of the noise actor from human corrections (the paper's L_demo).
+
+Two strategies share the demo buffer (rows: actor obs, inverted target ``z`` = hat z_h,
+the executed correction ``action_h`` in environment units, and its inversion error):
+
+* :func:`sft_update` — ``L_demo = mean ||psi(s) - clamp(hat z_h)||^2`` on the actor's deterministic
+  output ``psi(s) = b * tanh(mu(s))`` (the same output the policy executes at evaluation). Targets
+  are clamped to ``+- clip * b`` because the bounded actor cannot output more.
+* :func:`direct_update` — no noise target: ``mean ||G(s, psi(s)) - a_h||^2`` in normalised action
+  units, backpropagated through the frozen decoder into the actor (Table 2's third row).
+
+Both return namespaced metrics (``sft/...``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+
+from unisteer.adapt.steered import SteeredPolicy
+from unisteer.rl import SACAgent
+
+
+def _actor_mean(agent: SACAgent, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+    with torch.no_grad():
+        feats = agent.encoder(obs)
+    return agent.actor.mean(feats)
+
+
+def sft_update(
+    agent: SACAgent, optimizer: torch.optim.Optimizer, batch: dict[str, Any], *, clip: float
+) -> dict[str, float]:
+    """One step of ``L_demo`` on a demo batch; returns ``sft/loss`` and ``sft/target_clipped``."""
+    b = agent.cfg.noise_bound * clip
+    target = batch["z"].clamp(-b, b)
+    pred = _actor_mean(agent, batch["obs"])
+    loss = (pred - target).pow(2).mean()
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+    return {
+        "sft/loss": float(loss.detach()),
+        "sft/target_clipped": float((batch["z"].abs() > b).float().mean()),
+    }
+
+
+def direct_update(
+    agent: SACAgent, optimizer: torch.optim.Optimizer, batch: dict[str, Any], *, steered: SteeredPolicy
+) -> dict[str, float]:
+    """One step of direct action supervision through the frozen decoder."""
+    policy = steered.policy
+    state = policy.state_normalizer.unnormalize(batch["obs"]["state"].to(policy.dtype))
+    with torch.no_grad():
+        cond = steered.decoder.encode({"state": state})
+        target = policy.normalize_actions(batch["action_h"].to(policy.dtype))
+    z = _actor_mean(agent, batch["obs"]).to(policy.dtype)
+    loss = (steered.decoder.decode(z, cond, grad=True) - target).pow(2).mean()
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    optimizer.step()
+    return {"sft/loss": float(loss.detach())}
