@@ -203,6 +203,7 @@ class Adaptation:
                 "policy_dir": self.policy_dir,
                 "agent": self.agent.state_dict(),
                 "rl_buffer": self.rl_buffer.state_dict(),
+                "demo_rng": self.demo_buffer.rng.bit_generator.state,
                 "sft_optimizer": self.sft_optimizer.state_dict(),
                 "noise_gen": self.noise_gen.get_state(),
                 "human": self.human.state_dict() if self.human else None,
@@ -219,6 +220,7 @@ class Adaptation:
         self.state = LoopState(**ck["state"])
         self.agent.load_state_dict(ck["agent"])
         self.rl_buffer.load_state_dict(ck["rl_buffer"])
+        self.demo_buffer.rng.bit_generator.state = ck["demo_rng"]  # its rows come from the journal
         self.sft_optimizer.load_state_dict(ck["sft_optimizer"])
         self.noise_gen.set_state(ck["noise_gen"])
         if self.human and ck["human"]:
@@ -395,8 +397,9 @@ class Adaptation:
         }
 
     # ------------------------------------------------------------------ the run
-    def run(self) -> dict[str, Any]:
-        """Adapt until the interaction budget is spent; returns (and writes) ``summary.json``."""
+    def run(self, *, max_rounds: int | None = None) -> dict[str, Any]:
+        """Adapt until the interaction budget is spent (or ``max_rounds`` more rounds have run, for
+        running a reproduction in pieces); returns (and writes) ``summary.json``."""
         cfg, st = self.cfg, self.state
         t0 = time.perf_counter()
         if st.round == 0 and st.episodes == 0:
@@ -408,7 +411,8 @@ class Adaptation:
             unit="step",
             disable=not self.progress,
         )
-        while st.env_steps < cfg.total_env_steps:
+        stop_round = None if max_rounds is None else st.round + max_rounds
+        while st.env_steps < cfg.total_env_steps and (stop_round is None or st.round < stop_round):
             rs = RoundStats()
             if self.human:
                 self.human.begin_round(st.round)

@@ -1,0 +1,169 @@
+"""The adaptation loop: learning, the frozen decoder, buffers, schedules, checkpoints."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from unisteer.adapt.config import AdaptConfig
+from unisteer.adapt.loop import Adaptation
+from unisteer.adapt.metrics import read_metrics
+
+SMALL = dict(task="pick_spoon", episodes_per_round=4, warmup_episodes=2, eval_every_rounds=1)
+
+
+def _run(cfg, run_dir, policy, rounds=None, resume=False):
+    run = Adaptation(cfg, run_dir, policy=policy, resume=resume, progress=False)
+    try:
+        run.run(max_rounds=rounds)
+    finally:
+        run.close()
+    return run
+
+
+@pytest.mark.slow
+def test_dsrl_raises_success_and_keeps_the_decoder_frozen(tmp_path, base_policy):
+    before = {k: v.clone() for k, v in base_policy.state_dict().items()}
+    cfg = AdaptConfig(
+        method="dsrl",
+        total_env_steps=2500,
+        seed=0,
+        **{**SMALL, "episodes_per_round": 8, "warmup_episodes": 4},
+    )
+    run = _run(cfg, tmp_path / "dsrl", base_policy)
+    summary = json.loads((tmp_path / "dsrl" / "summary.json").read_text())
+    evals = read_metrics(tmp_path / "dsrl", "eval")
+    assert evals[0]["eval/policy"] == "base"
+    # Steering the noise of a frozen decoder is the only way to change behaviour here.
+    assert summary["final"]["eval/overall"] >= summary["initial"]["eval/overall"] + 0.1, evals
+    assert summary["policy_frozen"]
+    after = base_policy.state_dict()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    assert run.agent.num_updates > 100
+
+
+def test_corrections_land_in_both_buffers_and_invert_back(tmp_path, base_policy):
+    cfg = AdaptConfig(method="unisteer", total_env_steps=10_000, seed=1, **SMALL)
+    run = _run(cfg, tmp_path / "u", base_policy, rounds=1)
+    rounds = read_metrics(tmp_path / "u", "round")
+    human_chunks = rounds[0]["human/chunks"]
+    assert human_chunks > 0 and rounds[0]["rollout/pure_human"] == 1
+    assert len(run.demo_buffer) == human_chunks
+    assert len(run.rl_buffer) == run.state.chunks  # every chunk, autonomous or corrected
+    # Demo rows are exactly the RL rows whose noise came from an inversion.
+    demo = run.demo_buffer.gather(np.arange(len(run.demo_buffer)))
+    rl = run.rl_buffer.gather(np.arange(len(run.rl_buffer)))
+    rl_z = rl["z"].flatten(1)
+    for z in demo["z"].flatten(1):
+        assert (rl_z == z).all(1).sum() == 1
+    # Inverted targets decode back to the executed corrections (paper's fixed point, M = 16).
+    steered = run.steered
+    state = steered.policy.state_normalizer.unnormalize(demo["obs"]["state"])
+    cond = steered.decoder.encode({"state": state})
+    decoded = steered.decoder.decode(demo["z"], cond)
+    target = steered.normalize_chunk(demo["action_h"].numpy())
+    mse = (decoded - target).pow(2).flatten(1).mean(1)
+    assert mse.max() < 1e-6, mse.max()
+    np.testing.assert_allclose(demo["inversion_error"].numpy(), mse.numpy(), atol=1e-6)
+
+
+def test_dsrl_never_asks_the_human(tmp_path, base_policy):
+    cfg = AdaptConfig(method="dsrl", total_env_steps=10_000, seed=0, **SMALL)
+    run = _run(cfg, tmp_path / "d", base_policy, rounds=1)
+    assert run.human is None and len(run.demo_buffer) == 0
+    assert read_metrics(tmp_path / "d", "round")[0]["human/chunks"] == 0
+
+
+@pytest.mark.parametrize(
+    "schedule,expected",
+    [
+        ("sft_then_rl", ["sft", "rl"]),
+        ("rl_then_sft", ["rl", "sft"]),
+        ("sft_only", ["sft"]),
+        ("rl_only", ["rl"]),
+    ],
+)
+def test_schedule_order(tmp_path, base_policy, schedule, expected):
+    cfg = AdaptConfig(
+        method="unisteer",
+        schedule=schedule,
+        utd_ratio=1,
+        sft_updates_per_chunk=1,
+        total_env_steps=10_000,
+        **SMALL,
+    )
+    run = Adaptation(cfg, tmp_path / schedule, policy=base_policy, progress=False)
+    calls: list[list[str]] = []
+    sft, upd, chunk_update = run._sft_step, run.agent.update, run._update
+    run._sft_step = lambda: (calls[-1].append("sft"), sft())[1]
+    run.agent.update = lambda batch: (calls[-1].append("rl"), upd(batch))[1]
+    run._update = lambda: (calls.append([]), chunk_update())[1]
+    run.run(max_rounds=1)
+    run.close()
+    # Every chunk after warm-up runs the configured sequence once the demo buffer has rows
+    # (the first round starts with a pure human trajectory, so it has them from the first update).
+    assert len(calls) >= 5
+    assert all(group == expected for group in calls), calls[:5]
+
+
+def test_resume_continues_with_the_same_metrics(tmp_path, base_policy):
+    cfg = AdaptConfig(method="unisteer", total_env_steps=10_000, seed=2, **SMALL)
+    _run(cfg, tmp_path / "straight", base_policy, rounds=2)
+    _run(cfg, tmp_path / "pieces", base_policy, rounds=1)
+    _run(cfg, tmp_path / "pieces", base_policy, rounds=1, resume=True)
+    clock = {"wall_seconds", "train_seconds"}
+
+    def strip(rows):
+        return [{k: v for k, v in r.items() if k not in clock and "seconds" not in k} for r in rows]
+
+    a, b = read_metrics(tmp_path / "straight"), read_metrics(tmp_path / "pieces")
+    assert len(a) == len(b) == 5  # base eval, then (round, eval) x 2
+    assert strip(a) == strip(b)
+
+
+def test_a_killed_run_keeps_every_completed_correction(tmp_path, base_policy):
+    cfg = AdaptConfig(method="unisteer", total_env_steps=10_000, seed=3, **SMALL)
+    run = Adaptation(cfg, tmp_path / "k", policy=base_policy, progress=False)
+    run.run(max_rounds=1)  # checkpoint after round 1
+    # Round 2 is cut short after a few more corrections, before its checkpoint.
+    from unisteer.adapt.loop import RoundStats
+
+    rs = RoundStats()
+    from tqdm import tqdm
+
+    run._episode(rs, pure=True, bar=tqdm(disable=True))
+    done = len(run.demo_buffer)
+    assert rs.human_chunks > 0
+    del run  # killed: no checkpoint, no close
+    resumed = Adaptation(cfg, tmp_path / "k", policy=base_policy, resume=True, progress=False)
+    assert len(resumed.demo_buffer) == done
+    assert len(resumed.rl_buffer) == resumed.state.chunks + rs.human_chunks
+    resumed.close()
+
+
+def test_non_empty_run_dir_needs_resume(tmp_path, base_policy):
+    (tmp_path / "x").mkdir()
+    (tmp_path / "x" / "something").write_text("keep me")
+    with pytest.raises(FileExistsError):
+        Adaptation(AdaptConfig(**SMALL), tmp_path / "x", policy=base_policy, progress=False)
+    assert (tmp_path / "x" / "something").read_text() == "keep me"
+
+
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(method="ppo"),
+        dict(schedule="both"),
+        dict(total_env_steps=0),
+        dict(ood_fraction=1.5),
+        dict(noise_bound=0.0),
+        dict(pure_human_per_round=9),
+        dict(target_clip=0.0),
+    ],
+)
+def test_bad_config_raises(bad):
+    with pytest.raises(ValueError):
+        AdaptConfig(**bad)
