@@ -167,3 +167,24 @@ def test_non_empty_run_dir_needs_resume(tmp_path, base_policy):
 def test_bad_config_raises(bad):
     with pytest.raises(ValueError):
         AdaptConfig(**bad)
+
+
+def test_dagger_fine_tunes_a_copy_on_pure_human_rounds(tmp_path, base_policy):
+    from unisteer.adapt import DAgger
+    from unisteer.adapt.run import policy_fingerprint
+
+    cfg = AdaptConfig(method="dagger", total_env_steps=10_000, dagger_steps_per_round=50, **SMALL)
+    run = DAgger(cfg, tmp_path / "dg", policy=base_policy, progress=False)
+    before = policy_fingerprint(run.learner)
+    run.run(max_rounds=1)
+    run.close()
+    rnd = read_metrics(tmp_path / "dg", "round")[0]
+    assert rnd["rollout/pure_human"] == cfg.episodes_per_round and rnd["rollout/model_only"] == 0
+    assert rnd["dagger/grad_steps"] == 50
+    assert policy_fingerprint(run.learner) != before  # the copy learned
+    assert json.loads((tmp_path / "dg" / "summary.json").read_text())["policy_frozen"]  # the base did not
+    with np.load(tmp_path / "dg" / "dagger_data.npz") as data:
+        n = int(data["n"])
+        assert n == cfg.episodes_per_round
+        assert all(data[f"s{i}"].shape[0] == data[f"a{i}"].shape[0] for i in range(n))
+        assert sum(data[f"a{i}"].shape[0] for i in range(n)) == rnd["human/steps"]

@@ -45,8 +45,10 @@ def checkpoint_agent(*, task: str, arg: str | None, obs_mode: str, seed: int) ->
         return load_run_agent(path)[0]
     if (path / "config.json").exists() and (path / "model.safetensors").exists():
         return SteeredAgent(SteeredPolicy(FlowMatchingPolicy.load(path)), seed=seed)
-    raise ValueError(f"{path} is neither a policy checkpoint (config.json + model.safetensors) nor an "
-                     "adaptation run (checkpoint.pt)")
+    raise ValueError(
+        f"{path} is neither a policy checkpoint (config.json + model.safetensors) nor an "
+        "adaptation run (checkpoint.pt)"
+    )
 
 
 def register() -> None:

@@ -61,12 +61,12 @@ def build_config(args: argparse.Namespace):
 
 
 def run_adapt(args: argparse.Namespace) -> int:
-    from unisteer.adapt.loop import Adaptation
+    from unisteer.adapt import make_run
 
     torch.set_num_threads(args.threads)
     cfg = build_config(args)
     out = args.out or Path(args.runs) / "adapt" / f"{cfg.task}-{cfg.method}-seed{cfg.seed}"
-    run = Adaptation(
+    run = make_run(
         cfg,
         out,
         runs_dir=args.runs,
@@ -105,9 +105,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="retrain even if a checkpoint exists")
     p.set_defaults(func=run_pretrain)
 
-    a = sub.add_parser("adapt", help="adapt the frozen base policy online (dsrl or unisteer)")
+    a = sub.add_parser("adapt", help="adapt the frozen base policy online (unisteer, dsrl, dagger)")
     _add_common(a)
-    a.add_argument("--method", choices=("dsrl", "unisteer"), default="unisteer")
+    a.add_argument("--method", choices=("dsrl", "unisteer", "dagger"), default="unisteer")
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--budget", type=int, default=None, help="interaction budget in env steps")
     a.add_argument(

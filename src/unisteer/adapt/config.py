@@ -8,7 +8,7 @@ from typing import Any
 
 from unisteer.human.simulated import SimulatedHumanConfig
 
-METHODS = ("dsrl", "unisteer")
+METHODS = ("dsrl", "unisteer", "dagger")
 SCHEDULES = ("sft_then_rl", "rl_then_sft", "sft_only", "rl_only")
 SUPERVISIONS = ("fixed_point", "anderson", "optimize", "direct")
 
@@ -20,7 +20,8 @@ class AdaptConfig:
     task: str = "pick_spoon"
     """Registered task name (``unisteer.envs.TASKS``)."""
     method: str = "unisteer"
-    """``dsrl`` (noise-space SAC, no human) or ``unisteer`` (SAC + inverted human corrections)."""
+    """``dsrl`` (noise-space SAC, no human), ``unisteer`` (SAC + inverted human corrections) or
+    ``dagger`` (pure human trajectories; a copy of the flow policy fine-tuned in action space)."""
     seed: int = 0
     """Seeds the actor/critic, the noise draws, the training placements and the simulated human."""
     # --- base policy -------------------------------------------------------------------------
@@ -70,6 +71,15 @@ class AdaptConfig:
     """Pure human trajectories (takeover from the first chunk) at the start of each round."""
     human: SimulatedHumanConfig = field(default_factory=SimulatedHumanConfig)
     """The simulated human's takeover rule and imperfections (``unisteer`` only)."""
+    # --- DAgger (the action-space human-in-the-loop baseline) --------------------------------
+    dagger_steps_per_round: int = 400
+    """Flow-matching gradient steps on the aggregated dataset after each round."""
+    dagger_lr: float = 3e-4
+    """Peak learning rate of those steps (warm-up + cosine within each round)."""
+    dagger_batch_size: int = 128
+    """Chunks per fine-tuning step."""
+    dagger_keep_demos: bool = True
+    """Aggregate the human data with the 30 pretraining demonstrations (DAgger's D_0)."""
     # --- environment -------------------------------------------------------------------------
     obs_mode: str = "state"
     """``state`` (object poses) or ``image`` (two cameras; the policy must be an image policy)."""
@@ -104,8 +114,8 @@ class AdaptConfig:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.ood_fraction <= 1.0:
             raise ValueError(f"ood_fraction must be in [0, 1], got {self.ood_fraction}")
-        if not self.noise_bound > 0 or not self.sft_lr > 0:
-            raise ValueError("noise_bound and sft_lr must be > 0")
+        if not self.noise_bound > 0 or not self.sft_lr > 0 or not self.dagger_lr > 0:
+            raise ValueError("noise_bound, sft_lr and dagger_lr must be > 0")
         if not 0.0 < self.target_clip <= 1.0:
             raise ValueError(f"target_clip must be in (0, 1], got {self.target_clip}")
         if self.pure_human_per_round > self.episodes_per_round:
@@ -113,7 +123,7 @@ class AdaptConfig:
 
     @property
     def uses_human(self) -> bool:
-        return self.method == "unisteer"
+        return self.method in ("unisteer", "dagger")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -106,6 +106,7 @@ def train_policy(
     log_every: int = 10,
     tensorboard: bool = False,
     progress: bool = True,
+    fit_normalizers: bool = True,
 ) -> TrainResult:
     """Fit ``policy`` in place by flow matching on ``(state[, images]) -> action chunk`` pairs.
 
@@ -119,8 +120,10 @@ def train_policy(
         log_dir: append ``pretrain/*`` metrics every ``log_every`` steps to ``log_dir/metrics.jsonl``
             (and to TensorBoard event files there with ``tensorboard=True``).
 
-    Fits both normalisers on the data first (overwriting any earlier statistics), then runs AdamW
-    with warm-up + cosine decay and gradient clipping. Leaves the policy in eval mode.
+    Fits both normalisers on the data first (overwriting any earlier statistics; with
+    ``fit_normalizers=False`` the existing statistics are kept, e.g. to fine-tune a pretrained
+    policy), then runs AdamW with warm-up + cosine decay and gradient clipping. Leaves the policy
+    in eval mode.
     """
     c = policy.config
     steps = c.train_steps if steps is None else steps
@@ -131,7 +134,7 @@ def train_policy(
             f"need steps, batch_size, log_every >= 1 and lr > 0; got {steps}, {batch_size}, {lr}"
         )
     s, a, ims = _check_data(policy, states, action_chunks, images)
-    info = policy.fit_normalizers(s, a)
+    info = policy.fit_normalizers(s, a) if fit_normalizers else {}
     log_path, writer = None, None
     if log_dir is not None:
         Path(log_dir).mkdir(parents=True, exist_ok=True)

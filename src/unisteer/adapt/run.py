@@ -1,0 +1,343 @@
+"""What every adaptation method shares: the run directory, the frozen base policy, the episode
+start distribution, rounds, evaluation, the clock, checkpoints and the summary.
+
+A method subclasses :class:`RunBase` and implements ``_build`` (its learners and buffers),
+``_play_round`` (collect one round of episodes and learn), ``eval_agent`` (the current policy)
+and ``_extra_state`` / ``_load_extra_state`` (what its checkpoint adds).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from unisteer.adapt.config import AdaptConfig
+from unisteer.adapt.metrics import MetricLogger, read_metrics
+from unisteer.adapt.pretrain import PretrainSpec, pretrain
+from unisteer.adapt.steered import SteeredAgent, SteeredPolicy
+from unisteer.envs import ID, OOD, make, task_class
+from unisteer.eval.protocol import evaluate
+from unisteer.human import SimulatedHuman
+from unisteer.policies import FlowMatchingPolicy
+
+CONTROL_HZ = 30.0
+
+
+def policy_fingerprint(policy: torch.nn.Module) -> str:
+    """sha256 over every tensor of ``policy.state_dict()`` (bit-identical weights <=> same hash)."""
+    h = hashlib.sha256()
+    for k, v in sorted(policy.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+def atomic_save(obj: Any, path: Path) -> None:
+    """``torch.save`` to a temporary file, then rename (a crash never leaves half a checkpoint)."""
+    tmp = path.with_suffix(".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+@dataclass
+class LoopState:
+    """Counters that a checkpoint restores."""
+
+    round: int = 0
+    episodes: int = 0
+    env_steps: int = 0
+    chunks: int = 0
+    wall_seconds: float = 0.0
+    eval_seconds: float = 0.0
+    metrics_offset: int = 0  # bytes of metrics.jsonl written at the checkpoint
+    demo_rows: int = 0  # rows of the method's persisted correction data at the checkpoint
+
+
+@dataclass
+class RoundStats:
+    """Accounting of one round (Figure 3a and the human-effort numbers)."""
+
+    episodes: int = 0
+    model_only: int = 0
+    mixed: int = 0
+    pure_human: int = 0
+    successes: int = 0
+    env_steps: int = 0
+    human_steps: int = 0
+    human_chunks: int = 0
+    policy_chunks: int = 0
+    interventions: int = 0
+    inversion_seconds: list[float] = field(default_factory=list)
+    inversion_mse: list[float] = field(default_factory=list)
+    clamped_mse: list[float] = field(default_factory=list)
+    beyond_bound: list[float] = field(default_factory=list)
+    noise_rms: list[float] = field(default_factory=list)
+
+    def end_episode(self, *, success: bool, human_chunks: int, policy_chunks: int) -> None:
+        """Classify a finished episode as model-only, mixed or pure human."""
+        self.episodes += 1
+        self.successes += int(success)
+        self.human_chunks += human_chunks
+        self.policy_chunks += policy_chunks
+        if human_chunks == 0:
+            self.model_only += 1
+        elif policy_chunks == 0:
+            self.pure_human += 1
+        else:
+            self.mixed += 1
+
+    def record(self) -> dict[str, Any]:
+        def stats(name: str, values: list[float]) -> dict[str, float]:
+            if not values:
+                return {}
+            a = np.asarray(values, np.float64)
+            return {
+                f"inversion/{name}_mean": float(a.mean()),
+                f"inversion/{name}_p90": float(np.quantile(a, 0.9)),
+            }
+
+        out: dict[str, Any] = {
+            "rollout/episodes": self.episodes,
+            "rollout/model_only": self.model_only,
+            "rollout/mixed": self.mixed,
+            "rollout/pure_human": self.pure_human,
+            "rollout/success_rate": self.successes / max(1, self.episodes),
+            "rollout/env_steps": self.env_steps,
+            "human/steps": self.human_steps,
+            "human/chunks": self.human_chunks,
+            "human/interventions": self.interventions,
+            "human/chunk_fraction": self.human_chunks / max(1, self.human_chunks + self.policy_chunks),
+        }
+        out.update(stats("seconds", self.inversion_seconds))
+        out.update(stats("recon_mse", self.inversion_mse))
+        out.update(stats("clamped_recon_mse", self.clamped_mse))
+        out.update(stats("fraction_beyond_bound", self.beyond_bound))
+        out.update(stats("noise_rms", self.noise_rms))
+        return out
+
+
+class RunBase:
+    """One run of a method in ``run_dir`` (new, or resumed from its checkpoint with ``resume=True``).
+
+    Args:
+        cfg: the run's configuration.
+        run_dir: where config.json, metrics.jsonl, checkpoint.pt and summary.json go.
+        runs_dir: the shared cache of demonstrations and pretrained base policies.
+        policy: an already-loaded base policy (skips pretraining; tests use it).
+    """
+
+    def __init__(
+        self,
+        cfg: AdaptConfig,
+        run_dir: Path,
+        *,
+        runs_dir: Path = Path("runs"),
+        policy: FlowMatchingPolicy | None = None,
+        resume: bool = False,
+        progress: bool = True,
+        tensorboard: bool = False,
+    ) -> None:
+        self.cfg = cfg
+        self.run_dir = Path(run_dir)
+        self.runs_dir = Path(runs_dir)
+        self.progress = progress
+        if self.run_dir.exists() and any(self.run_dir.iterdir()) and not resume:
+            raise FileExistsError(f"{self.run_dir} is not empty; pass resume=True (--resume) to continue it")
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        if policy is None:
+            spec = PretrainSpec(cfg.task, cfg.n_demos, cfg.policy_preset, cfg.policy_seed)
+            self.policy_dir: str | None = str(pretrain(spec, runs_dir=runs_dir, progress=progress))
+            policy = FlowMatchingPolicy.load(self.policy_dir)
+        else:
+            self.policy_dir = None
+        self.steered = SteeredPolicy(policy)
+        self.fingerprint = policy_fingerprint(policy)
+        self.task_cls = task_class(cfg.task)
+        self.env = make(cfg.task, obs_mode=cfg.obs_mode, shift=cfg.shift)
+        self.human = (
+            SimulatedHuman(cfg.task, cfg.human, horizon=self.steered.horizon) if cfg.uses_human else None
+        )
+        self.state = LoopState()
+        self._train_sums: dict[str, float] = {}
+        self._train_count: dict[str, int] = {}
+        self._build(resume=resume)
+        ckpt = self.run_dir / "checkpoint.pt"
+        if resume and ckpt.exists():
+            self._load_checkpoint(ckpt)
+        elif resume:  # crashed before the first checkpoint: start over, keeping persisted corrections
+            (self.run_dir / "metrics.jsonl").unlink(missing_ok=True)
+        (self.run_dir / "config.json").write_text(cfg.to_json())
+        self.logger = MetricLogger(self.run_dir, tensorboard=tensorboard)
+
+    # ------------------------------------------------------------------ method hooks
+    def _build(self, *, resume: bool) -> None:
+        raise NotImplementedError
+
+    def _play_round(self, rs: RoundStats, bar: tqdm) -> None:
+        raise NotImplementedError
+
+    def eval_agent(self) -> SteeredAgent:
+        raise NotImplementedError
+
+    def _extra_state(self) -> dict[str, Any]:
+        return {}
+
+    def _load_extra_state(self, ck: dict[str, Any]) -> None:
+        return None
+
+    def _persisted_rows(self) -> int:
+        """Rows of correction data persisted outside the checkpoint (0 if none)."""
+        return 0
+
+    # ------------------------------------------------------------------ shared pieces
+    def accumulate(self, metrics: dict[str, float]) -> None:
+        """Add update metrics to the round's running means."""
+        for k, v in metrics.items():
+            self._train_sums[k] = self._train_sums.get(k, 0.0) + v
+            self._train_count[k] = self._train_count.get(k, 0) + 1
+
+    def start_episode(self) -> dict[str, np.ndarray]:
+        """Reset the environment for training episode ``state.episodes``: a placement from the OOD
+        region with probability ``ood_fraction``, else from the ID region (stateless, seeded)."""
+        cfg = self.cfg
+        rng = np.random.default_rng([cfg.seed, self.state.episodes])
+        split = OOD if rng.random() < cfg.ood_fraction else ID
+        placement = self.task_cls.region(split).sample(rng)
+        obs, _ = self.env.reset(seed=int(rng.integers(2**31 - 1)), options={"placement": placement})
+        return obs
+
+    def _clock(self, t0: float) -> dict[str, float]:
+        wall = self.state.wall_seconds + (time.perf_counter() - t0)
+        return {
+            "env_steps": self.state.env_steps,
+            "robot_seconds": self.state.env_steps / CONTROL_HZ,
+            "wall_seconds": wall,
+            "train_seconds": wall - self.state.eval_seconds,
+        }
+
+    def _evaluate(self, t0: float, *, base: bool = False) -> dict[str, Any]:
+        """The 20-trial protocol on the current policy, or (``base=True``) on the frozen base policy
+        with ``z ~ N(0, I)`` — the "initial policy" of Table 1."""
+        start = time.perf_counter()
+        agent = SteeredAgent(self.steered, seed=0) if base else self.eval_agent()
+        name = "base" if base else self.cfg.method
+        report = evaluate(
+            self.cfg.task,
+            agent,
+            obs_mode=self.cfg.obs_mode,
+            shift=self.cfg.shift,
+            seed=0,
+            progress=False,
+            policy_name=name,
+        )
+        self.state.eval_seconds += time.perf_counter() - start
+        rec = {
+            "eval/id": report.id,
+            "eval/ood": report.ood,
+            "eval/overall": report.overall,
+            "eval/policy": "base" if base else "adapted",
+            "round": self.state.round,
+            **self._clock(t0),
+        }
+        self.logger.log("eval", rec)
+        return rec
+
+    # ------------------------------------------------------------------ checkpoints
+    def _checkpoint(self) -> None:
+        self.state.metrics_offset = self.logger.path.stat().st_size
+        self.state.demo_rows = self._persisted_rows()
+        atomic_save(
+            {
+                "config": self.cfg.to_dict(),
+                "state": asdict(self.state),
+                "fingerprint": self.fingerprint,
+                "policy_dir": self.policy_dir,
+                "human": self.human.state_dict() if self.human else None,
+                **self._extra_state(),
+            },
+            self.run_dir / "checkpoint.pt",
+        )
+
+    def _load_checkpoint(self, path: Path) -> None:
+        ck = torch.load(path, weights_only=False)
+        if ck["fingerprint"] != self.fingerprint:
+            raise ValueError(f"{path}: the checkpoint was made with another base policy")
+        if ck["config"] != self.cfg.to_dict():
+            raise ValueError(f"{path}: the checkpoint's config differs from the requested one")
+        self.state = LoopState(**ck["state"])
+        if self.human and ck["human"]:
+            self.human.load_state_dict(ck["human"])
+        self._load_extra_state(ck)
+        # Metrics logged after the checkpoint belong to the round that is now redone.
+        metrics = self.run_dir / "metrics.jsonl"
+        if metrics.exists():
+            with metrics.open("r+b") as f:
+                f.truncate(self.state.metrics_offset)
+
+    # ------------------------------------------------------------------ the run
+    def run(self, *, max_rounds: int | None = None) -> dict[str, Any]:
+        """Adapt until the interaction budget is spent (or ``max_rounds`` more rounds have run, for
+        running a reproduction in pieces); returns (and writes) ``summary.json``."""
+        cfg, st = self.cfg, self.state
+        t0 = time.perf_counter()
+        if st.round == 0 and st.episodes == 0:
+            self._evaluate(t0, base=True)
+        bar = tqdm(
+            total=cfg.total_env_steps,
+            initial=min(st.env_steps, cfg.total_env_steps),
+            desc=f"{cfg.method} {cfg.task}",
+            unit="step",
+            disable=not self.progress,
+        )
+        stop_round = None if max_rounds is None else st.round + max_rounds
+        while st.env_steps < cfg.total_env_steps and (stop_round is None or st.round < stop_round):
+            rs = RoundStats()
+            if self.human:
+                self.human.begin_round(st.round)
+            self._play_round(rs, bar)
+            st.round += 1
+            train = {k: self._train_sums[k] / self._train_count[k] for k in self._train_sums}
+            self._train_sums, self._train_count = {}, {}
+            self.logger.log("round", {"round": st.round, **rs.record(), **train, **self._clock(t0)})
+            if st.round % cfg.eval_every_rounds == 0 or st.env_steps >= cfg.total_env_steps:
+                self._evaluate(t0)
+            st.wall_seconds += time.perf_counter() - t0
+            t0 = time.perf_counter()
+            self._checkpoint()
+        bar.close()
+        return self.finish()
+
+    def finish(self) -> dict[str, Any]:
+        """Write ``summary.json``: first and last evaluation, budget used, the frozen-policy check."""
+        evals = read_metrics(self.run_dir, "eval")
+        rounds = read_metrics(self.run_dir, "round")
+        after = policy_fingerprint(self.steered.policy)
+        summary = {
+            "config": self.cfg.to_dict(),
+            "policy_dir": self.policy_dir,
+            "initial": evals[0] if evals else None,
+            "final": evals[-1] if evals else None,
+            "env_steps": self.state.env_steps,
+            "rounds": self.state.round,
+            "episodes": self.state.episodes,
+            "pure_human_per_round": float(np.mean([r["rollout/pure_human"] for r in rounds] or [0.0])),
+            "correction_rows": self._persisted_rows(),
+            "policy_sha256_before": self.fingerprint,
+            "policy_sha256_after": after,
+            "policy_frozen": after == self.fingerprint,
+        }
+        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        return summary
+
+    def close(self) -> None:
+        self.logger.close()
+        self.env.close()
