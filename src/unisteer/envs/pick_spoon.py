@@ -57,8 +57,11 @@ class PickSpoon(GripperTaskEnv):
     id_region = Region(
         bounds={"x": (-0.08, 0.08), "y": (-0.02, 0.10), "yaw": (-0.5, 0.5)}, choices={"tilt": (0.0, 1.0)}
     )
+    # OOD: nearer the side camera *and* turned 63-92 deg beyond the demonstrated yaw range. A
+    # y-only OOD band (yaw as in ID) was within the base policy's reach (33 % at shift 0, 17 % at
+    # shift 1, 3 seeds; docs/results/shift_calibration.md); the rotated handle is not.
     ood_region = Region(
-        bounds={"x": (-0.08, 0.08), "y": (-0.16, -0.08), "yaw": (-0.5, 0.5)}, choices={"tilt": (0.0, 1.0)}
+        bounds={"x": (-0.08, 0.08), "y": (-0.16, -0.08), "yaw": (1.1, 1.6)}, choices={"tilt": (0.0, 1.0)}
     )
     shift_bodies = ("spoon",)
     feature_bodies = ("spoon",)
