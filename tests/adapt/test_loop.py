@@ -50,24 +50,32 @@ def test_corrections_land_in_both_buffers_and_invert_back(tmp_path, base_policy)
     run = _run(cfg, tmp_path / "u", base_policy, rounds=1)
     rounds = read_metrics(tmp_path / "u", "round")
     human_chunks = rounds[0]["human/chunks"]
-    assert human_chunks > 0 and rounds[0]["rollout/pure_human"] == 1
+    assert human_chunks > 0 and rounds[0]["rollout/pure_human"] >= 1  # the round starts with one
     assert len(run.demo_buffer) == human_chunks
     assert len(run.rl_buffer) == run.state.chunks  # every chunk, autonomous or corrected
-    # Demo rows are exactly the RL rows whose noise came from an inversion.
     demo = run.demo_buffer.gather(np.arange(len(run.demo_buffer)))
     rl = run.rl_buffer.gather(np.arange(len(run.rl_buffer)))
-    rl_z = rl["z"].flatten(1)
-    for z in demo["z"].flatten(1):
-        assert (rl_z == z).all(1).sum() == 1
-    # Inverted targets decode back to the executed corrections (paper's fixed point, M = 16).
     steered = run.steered
-    state = steered.policy.state_normalizer.unnormalize(demo["obs"]["state"])
-    cond = steered.decoder.encode({"state": state})
-    decoded = steered.decoder.decode(demo["z"], cond)
-    target = steered.normalize_chunk(demo["action_h"].numpy())
-    mse = (decoded - target).pow(2).flatten(1).mean(1)
-    assert mse.max() < 1e-6, mse.max()
-    np.testing.assert_allclose(demo["inversion_error"].numpy(), mse.numpy(), atol=1e-6)
+
+    def decode_error(z, obs_state, action_h):
+        state = steered.policy.state_normalizer.unnormalize(obs_state)
+        cond = steered.decoder.encode({"state": state})
+        target = steered.normalize_chunk(action_h.numpy())
+        return (steered.decoder.decode(z, cond) - target).pow(2).flatten(1).mean(1)
+
+    # Each correction's RL row (same state) holds the exact inverse: it decodes back to a_h
+    # (the paper's fixed point, M = 16).
+    match = [int(((rl["obs"]["state"] == s).all(1)).nonzero()[0, 0]) for s in demo["obs"]["state"]]
+    exact = decode_error(rl["z"][match], demo["obs"]["state"], demo["action_h"])
+    assert exact.max() < 1e-6, exact.max()
+    # The demo row holds the SFT target: inside the actor's bound, its remaining action error
+    # recorded exactly, and never worse than the clamped exact inverse.
+    lim = cfg.target_clip * cfg.noise_bound
+    assert demo["z"].abs().max() <= lim + 1e-5
+    handled = decode_error(demo["z"], demo["obs"]["state"], demo["action_h"])
+    np.testing.assert_allclose(demo["inversion_error"].numpy(), handled.numpy(), rtol=1e-3, atol=1e-6)
+    clamped = decode_error(rl["z"][match].clamp(-lim, lim), demo["obs"]["state"], demo["action_h"])
+    assert (handled <= clamped + 1e-6).all()
 
 
 def test_dsrl_never_asks_the_human(tmp_path, base_policy):

@@ -142,3 +142,23 @@ def test_float64_inversion(trained_field):
 def test_bad_input_raises(random_field, actions, cond, kwargs, match):
     with pytest.raises(ValueError, match=match):
         invert(FlowDecoder(random_field), actions, cond, **kwargs)
+
+
+def test_project_to_bound_is_reachable_and_better_than_clamping(trained_field):
+    from unisteer.flow import project_to_bound
+
+    dec = FlowDecoder(trained_field, num_steps=10)
+    cond = torch.randn(8, D)
+    a = dec.decode(torch.randn(8, H, A) * 1.5, cond)  # needs noise beyond 1.0
+    z = invert(dec, a, cond).noise
+    b = 1.0
+    clamped_mse = (dec.decode(z.clamp(-0.98 * b, 0.98 * b), cond) - a).pow(2).flatten(1).mean(1)
+    zp, mse = project_to_bound(dec, z, a, cond, b, steps=60)
+    assert zp.abs().max() <= 0.98 * b + 1e-6
+    assert (mse <= clamped_mse + 1e-9).all() and mse.mean() < 0.7 * clamped_mse.mean()
+    torch.testing.assert_close(mse, (dec.decode(zp, cond) - a).pow(2).flatten(1).mean(1))
+    # Targets already inside the box are returned unchanged.
+    inside = z.clamp(-0.5, 0.5)
+    a_in = dec.decode(inside, cond)
+    zi, mi = project_to_bound(dec, inside, a_in, cond, b)
+    assert torch.equal(zi, inside) and mi.max() < 1e-10

@@ -11,6 +11,7 @@ from unisteer.human.simulated import SimulatedHumanConfig
 METHODS = ("dsrl", "unisteer", "dagger")
 SCHEDULES = ("sft_then_rl", "rl_then_sft", "sft_only", "rl_only")
 SUPERVISIONS = ("fixed_point", "anderson", "optimize", "direct")
+TARGET_HANDLING = ("project", "clamp")
 
 
 @dataclass
@@ -65,8 +66,15 @@ class AdaptConfig:
     sft_updates_per_chunk: int = 2
     """SFT steps per executed chunk once the demo buffer is non-empty."""
     target_clip: float = 0.98
-    """Noise targets are clamped to ``+- target_clip * b`` (the actor cannot reach beyond ``b``);
-    the action error left by the clamp is measured and logged."""
+    """SFT targets are kept within ``+- target_clip * b`` (the actor cannot reach beyond ``b``)."""
+    target_handling: str = "project"
+    """How an inverted target beyond the bound becomes an SFT target: ``project`` searches the box
+    for the noise that best reproduces the correction through the decoder
+    (:func:`unisteer.flow.project_to_bound`), ``clamp`` clips it. The RL buffer always gets the
+    exact inverted noise; the demo buffer gets the handled target, and its ``inversion_error`` is
+    the action error that remains after handling."""
+    project_steps: int = 50
+    """Adam steps of ``project``."""
     pure_human_per_round: int = 1
     """Pure human trajectories (takeover from the first chunk) at the start of each round."""
     human: SimulatedHumanConfig = field(default_factory=SimulatedHumanConfig)
@@ -94,6 +102,7 @@ class AdaptConfig:
             "schedule": (self.schedule, SCHEDULES),
             "supervision": (self.supervision, SUPERVISIONS),
             "obs_mode": (self.obs_mode, ("state", "image")),
+            "target_handling": (self.target_handling, TARGET_HANDLING),
         }
         for name, (value, allowed) in checks.items():
             if value not in allowed:
@@ -109,7 +118,7 @@ class AdaptConfig:
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("warmup_episodes", "sft_updates_per_chunk", "pure_human_per_round"):
+        for name in ("warmup_episodes", "sft_updates_per_chunk", "pure_human_per_round", "project_steps"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.ood_fraction <= 1.0:

@@ -27,6 +27,7 @@ from unisteer.adapt.run import RoundStats, RunBase
 from unisteer.adapt.steered import SteeredAgent
 from unisteer.adapt.supervision import direct_update, sft_update
 from unisteer.envs import execute_chunk
+from unisteer.flow import project_to_bound
 from unisteer.rl import DemoBuffer, ReplayBuffer, SACAgent, StateEncoder, get_preset
 
 
@@ -73,10 +74,20 @@ class Adaptation(RunBase):
         self.sft_optimizer.load_state_dict(ck["sft_optimizer"])
         self.noise_gen.set_state(ck["noise_gen"])
         # Corrections completed after the checkpoint are in the journal: keep them, and give them
-        # to the RL buffer too.
+        # to the RL buffer too, with their exact noise recomputed from the stored action a_h.
         lo, hi = self.state.demo_rows, len(self.demo_buffer)
         if hi > lo and self.cfg.supervision != "direct":
-            self.rl_buffer.add_rows({k: self.demo_buffer.data[k][lo:hi] for k in self.rl_buffer.spec})
+            rows = {k: self.demo_buffer.data[k][lo:hi].copy() for k in self.rl_buffer.spec}
+            state = self.steered.policy.state_normalizer.unnormalize(torch.as_tensor(rows["obs/state"]))
+            cond = self.steered.decoder.encode({"state": state})
+            res = self.steered.invert(
+                self.demo_buffer.data["action_h"][lo:hi],
+                cond,
+                method=self.cfg.supervision,
+                iters=self.cfg.inversion_iters,
+            )
+            rows["z"] = res.noise.float().numpy()
+            self.rl_buffer.add_rows(rows)
 
     # ------------------------------------------------------------------ learning
     def _sft_step(self) -> None:
@@ -103,21 +114,29 @@ class Adaptation(RunBase):
     def _actor_batch(self, actor_obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         return {k: v[None] for k, v in actor_obs.items()}
 
-    def _invert(self, chunk: np.ndarray, cond: torch.Tensor, rs: RoundStats) -> torch.Tensor:
-        """Noise target for a correction (recording its diagnostics); ``(H, A)``."""
+    def _invert(
+        self, chunk: np.ndarray, cond: torch.Tensor, rs: RoundStats
+    ) -> tuple[torch.Tensor, torch.Tensor, float]:
+        """Noise for a correction ``chunk: (H, 7)``: ``(exact hat z_h, SFT target, its action MSE)``.
+
+        The exact inverse goes to the RL buffer (it is the noise that decodes to the executed
+        action); the SFT target is the exact inverse brought inside the actor's bound
+        (``target_handling``). Diagnostics of both are recorded in ``rs``.
+        """
         cfg = self.cfg
         res = self.steered.invert(chunk[None], cond, method=cfg.supervision, iters=cfg.inversion_iters)
         b = cfg.noise_bound
-        clamped = res.noise.clamp(-cfg.target_clip * b, cfg.target_clip * b)
-        with torch.no_grad():
-            target = self.steered.normalize_chunk(chunk)
-            clamped_mse = float((self.steered.decoder.decode(clamped, cond) - target).pow(2).mean())
+        target = self.steered.normalize_chunk(chunk)
+        steps = cfg.project_steps if cfg.target_handling == "project" else 0
+        handled, handled_mse = project_to_bound(
+            self.steered.decoder, res.noise, target, cond, b, clip=cfg.target_clip, steps=steps
+        )
         rs.inversion_seconds.append(res.seconds)
         rs.inversion_mse.append(float(res.recon_mse[0]))
-        rs.clamped_mse.append(clamped_mse)
+        rs.handled_mse.append(float(handled_mse[0]))
         rs.beyond_bound.append(float(res.fraction_beyond(b)[0]))
         rs.noise_rms.append(float(res.noise_rms[0]))
-        return res.noise[0].float()
+        return res.noise[0].float(), handled[0].float(), float(handled_mse[0])
 
     def _episode(self, rs: RoundStats, *, pure: bool, bar: tqdm) -> None:
         cfg, st = self.cfg, self.state
@@ -139,7 +158,10 @@ class Adaptation(RunBase):
             corrected = decision is not None and decision.chunk is not None
             if corrected:
                 chunk = decision.chunk
-                z_store = None if cfg.supervision == "direct" else self._invert(chunk, cond, rs)
+                if cfg.supervision == "direct":  # no noise target at all (Table 2's third row)
+                    z_store, sft_target, err = None, torch.zeros(self.steered.noise_shape), float("nan")
+                else:
+                    z_store, sft_target, err = self._invert(chunk, cond, rs)
                 rs.interventions += int(not prev_human)
             else:
                 chunk, z_store = proposed, z[0]
@@ -149,11 +171,9 @@ class Adaptation(RunBase):
             if z_store is not None:
                 self.rl_buffer.add(actor_obs, z_store, res.reward, next_actor_obs, **transition)
             if corrected:
-                noise = z_store if z_store is not None else torch.zeros(self.steered.noise_shape)
-                err = rs.inversion_mse[-1] if z_store is not None else float("nan")
                 self.demo_buffer.add(
                     actor_obs,
-                    noise,
+                    sft_target,
                     res.reward,
                     next_actor_obs,
                     **transition,

@@ -78,7 +78,7 @@ class RoundStats:
     interventions: int = 0
     inversion_seconds: list[float] = field(default_factory=list)
     inversion_mse: list[float] = field(default_factory=list)
-    clamped_mse: list[float] = field(default_factory=list)
+    handled_mse: list[float] = field(default_factory=list)
     beyond_bound: list[float] = field(default_factory=list)
     noise_rms: list[float] = field(default_factory=list)
 
@@ -119,7 +119,7 @@ class RoundStats:
         }
         out.update(stats("seconds", self.inversion_seconds))
         out.update(stats("recon_mse", self.inversion_mse))
-        out.update(stats("clamped_recon_mse", self.clamped_mse))
+        out.update(stats("handled_recon_mse", self.handled_mse))
         out.update(stats("fraction_beyond_bound", self.beyond_bound))
         out.update(stats("noise_rms", self.noise_rms))
         return out

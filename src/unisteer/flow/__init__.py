@@ -8,10 +8,18 @@ Public API (a contract other modules and external checks rely on)::
     result = invert(decoder, actions, cond, method="anderson", iters=8, tol=None)
 """
 
+from unisteer.flow.bounded import project_to_bound
 from unisteer.flow.decoder import DecodeTrace, FlowDecoder, paper_time_grid, pi0_time_grid
+from unisteer.flow.inversion import DEFAULT_TOL, METHODS, InversionResult, invert
 
-__all__ = ["DecodeTrace", "FlowDecoder", "paper_time_grid", "pi0_time_grid"]
-
-from unisteer.flow.inversion import DEFAULT_TOL, METHODS, InversionResult, invert  # noqa: E402
-
-__all__ += ["DEFAULT_TOL", "METHODS", "InversionResult", "invert"]
+__all__ = [
+    "DEFAULT_TOL",
+    "METHODS",
+    "DecodeTrace",
+    "FlowDecoder",
+    "InversionResult",
+    "invert",
+    "paper_time_grid",
+    "pi0_time_grid",
+    "project_to_bound",
+]

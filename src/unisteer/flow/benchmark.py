@@ -37,6 +37,8 @@ SOLVERS: dict[str, dict[str, Any]] = {
     "optimize": {"method": "optimize"},  # Adam on z through the decoder, M Adam steps
 }
 ITERS = (4, 8, 16, 32)
+ROUNDOFF = 1e-12
+"""MSE (normalised units) below which float32 decodes differ only by round-off."""
 
 
 @dataclass(frozen=True)
@@ -191,10 +193,13 @@ def _targets_check(rows: list[dict]) -> dict[str, Any]:
     out["anderson_lower_median_error_at_equal_nfe"] = lower
     # For each accelerated variant and statistic: the smallest M whose error reaches fixed point
     # M=16's, and the NFE and wall-time ratios against it (batch 256 and batch 1).
+    # Errors below ROUNDOFF are float32 round-off (eps^2 ~ 1.4e-14, accumulated over K steps):
+    # there "reaching" fixed point's error is decided by rounding, not by the solver.
     reach: dict[str, Any] = {}
     for solver in ("anderson", "anderson_tol"):
         for stat in ("mse_median", "mse_mean", "mse_p90"):
-            hit = [M for M in ITERS if get(solver, M, batch=big)[stat] <= fp16[stat]]
+            level = max(fp16[stat], ROUNDOFF)
+            hit = [M for M in ITERS if get(solver, M, batch=big)[stat] <= level]
             if not hit:
                 reach[f"{solver}/{stat}"] = None
                 continue
@@ -202,6 +207,7 @@ def _targets_check(rows: list[dict]) -> dict[str, Any]:
             fp1 = get("fixed_point", 16, batch=1)
             reach[f"{solver}/{stat}"] = {
                 "M": hit[0],
+                "level": level,
                 "nfe_ratio": aa["nfe_per_sample"] / fp16["nfe_per_sample"],
                 "time_ratio_batch_big": aa["seconds_per_sample"] / fp16["seconds_per_sample"],
                 "time_ratio_batch_1": aa1["seconds_per_sample"] / fp1["seconds_per_sample"],
