@@ -1,7 +1,7 @@
 """Learner throughput: unisteer's noise-space SAC vs stable-baselines3's SAC, side by side.
 
-    .venv/bin/python benchmarks/learner.py                      # both presets, 2 threads
-    .venv/bin/python benchmarks/learner.py --presets cpu --rounds 3 --out /tmp/learner
+    .venv/bin/python benchmarks/learner.py                      # both presets, 2 then 1 threads
+    .venv/bin/python benchmarks/learner.py --presets cpu --threads 2 --rounds 3 --out /tmp/learner
 
 Both learners do the same work per update at the same sizes: batch 256, observation 64 (state
 mode), noise 16 x 7 = 112, actor and 2 critics with the preset's hidden widths, one critic step,
@@ -32,6 +32,7 @@ from unisteer.rl import ReplayBuffer, SACAgent, StateEncoder, get_preset
 
 OBS_DIM, NOISE_SHAPE, BATCH, FILL = 64, (16, 7), 256, 10_000
 NOISE_DIM = NOISE_SHAPE[0] * NOISE_SHAPE[1]
+UPDATES_PER_ROUND = {"cpu": 30, "paper": 4}
 
 
 def cpu_model() -> str:
@@ -107,15 +108,16 @@ def make_sb3(preset: str, rows: dict[str, np.ndarray]) -> Callable[[int], None]:
 
 
 # -------------------------------------------------------------------------------------- measuring
-def timed(fn: Callable[[int], None], k: int) -> float:
-    t0 = time.perf_counter()
+def timed(fn: Callable[[int], None], k: int) -> tuple[float, float]:
+    """``(updates per wall second, updates per process-CPU second)`` for ``k`` updates."""
+    w0, c0 = time.perf_counter(), time.process_time()
     fn(k)
-    return k / (time.perf_counter() - t0)
+    return k / (time.perf_counter() - w0), k / (time.process_time() - c0)
 
 
 def throughput(contenders: dict[str, Callable[[int], None]], k: int, rounds: int, order_seed: int) -> dict:
-    """Alternate contenders for ``rounds`` rounds of ``k`` updates each; per-round rates (updates/s)."""
-    rates: dict[str, list[float]] = {name: [] for name in contenders}
+    """Alternate contenders for ``rounds`` rounds of ``k`` updates; per-round wall and CPU-time rates."""
+    rates: dict[str, dict[str, list[float]]] = {name: {"wall": [], "cpu": []} for name in contenders}
     rng = np.random.default_rng(order_seed)
     for fn in contenders.values():  # warm-up (allocator, first-call costs)
         fn(2)
@@ -123,8 +125,37 @@ def throughput(contenders: dict[str, Callable[[int], None]], k: int, rounds: int
         names = list(contenders)
         rng.shuffle(names)
         for name in names:
-            rates[name].append(timed(contenders[name], k))
+            wall, cpu = timed(contenders[name], k)
+            rates[name]["wall"].append(wall)
+            rates[name]["cpu"].append(cpu)
     return rates
+
+
+def measure(preset: str, rows: dict[str, np.ndarray], rounds: int, extras: list[str]) -> dict[str, Any]:
+    """All contenders of one preset at the current torch thread count."""
+    contenders = {"stable-baselines3 SAC": make_sb3(preset, rows), "unisteer fp32": make_ours(preset, rows)}
+    compile_s = None
+    if "bf16" in extras:
+        contenders["unisteer bf16-autocast"] = make_ours(preset, rows, autocast_bf16=True)
+    if "compile" in extras:
+        fn = make_ours(preset, rows, compile=True)
+        t0 = time.perf_counter()
+        fn(1)
+        compile_s = time.perf_counter() - t0
+        contenders["unisteer fp32 + torch.compile"] = fn
+    k = UPDATES_PER_ROUND.get(preset, 4)
+    rates = throughput(contenders, k, rounds, order_seed=0)
+    peer = rates["stable-baselines3 SAC"]
+    out: dict[str, Any] = {"updates_per_round": k, "compile_time_s": compile_s, "contenders": {}}
+    for name, r in rates.items():
+        out["contenders"][name] = {
+            "wall": summarise(r["wall"]), "cpu_time": summarise(r["cpu"]),
+            "ratio_wall_best": max(r["wall"]) / max(peer["wall"]),
+            "ratio_wall_median_of_rounds": statistics.median(
+                a / b for a, b in zip(r["wall"], peer["wall"], strict=True)),
+            "ratio_cpu_time_median": statistics.median(r["cpu"]) / statistics.median(peer["cpu"]),
+        }
+    return out
 
 
 @torch.no_grad()
@@ -157,50 +188,27 @@ def summarise(rates: list[float]) -> dict[str, float]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--presets", nargs="+", default=["cpu", "paper"])
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, nargs="+", default=[2, 1],
+                   help="torch thread counts to measure, in order (2 is the headline)")
     p.add_argument("--rounds", type=int, default=7)
     p.add_argument("--extras", nargs="*", default=["bf16", "compile"],
                    help="extra unisteer variants to time beside the fp32 default: bf16, compile")
     p.add_argument("--out", type=Path, default=Path("docs/results"))
     args = p.parse_args(argv)
-    updates_per_round = {"cpu": 30, "paper": 4}
 
-    torch.set_num_threads(args.threads)
     rows = random_rows(FILL, seed=0)
-    machine = {"cpu": cpu_model(), "logical_cpus": os.cpu_count(), "torch_threads": args.threads,
-               "loadavg_start": list(os.getloadavg()), "torch": torch.__version__,
-               "python": sys.version.split()[0]}
+    machine = {"cpu": cpu_model(), "logical_cpus": os.cpu_count(), "loadavg_start": list(os.getloadavg()),
+               "torch": torch.__version__, "python": sys.version.split()[0]}
     import stable_baselines3
 
     machine["stable_baselines3"] = stable_baselines3.__version__
     results: dict[str, Any] = {}
-    for preset in args.presets:
-        contenders = {"stable-baselines3 SAC": make_sb3(preset, rows),
-                      "unisteer fp32": make_ours(preset, rows)}
-        compile_s = None
-        if "bf16" in args.extras:
-            contenders["unisteer bf16-autocast"] = make_ours(preset, rows, autocast_bf16=True)
-        if "compile" in args.extras:
-            fn = make_ours(preset, rows, compile=True)
-            t0 = time.perf_counter()
-            fn(1)
-            compile_s = time.perf_counter() - t0
-            contenders["unisteer fp32 + torch.compile"] = fn
-        k = updates_per_round.get(preset, 4)
-        rates = throughput(contenders, k, args.rounds, order_seed=0)
-        peer = rates["stable-baselines3 SAC"]
-        peer_best = max(peer)
-        results[preset] = {
-            "updates_per_round": k,
-            "compile_time_s": compile_s,
-            "contenders": {
-                name: {**summarise(r),
-                       "ratio_vs_sb3_median": statistics.median(a / b for a, b in zip(r, peer, strict=True)),
-                       "ratio_vs_sb3_best": max(r) / peer_best}
-                for name, r in rates.items()
-            },
-        }
-        print(f"[{preset}] done", file=sys.stderr)
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        results[str(threads)] = {}
+        for preset in args.presets:
+            results[str(threads)][preset] = measure(preset, rows, args.rounds, list(args.extras))
+            print(f"[{threads} threads, {preset}] done, load {os.getloadavg()[0]:.2f}", file=sys.stderr)
 
     torch.set_num_threads(1)
     latency = {}
@@ -230,30 +238,38 @@ def render_markdown(r: dict[str, Any]) -> str:
     lines = [
         "# Learner throughput: unisteer SAC vs stable-baselines3 SAC", "",
         f"Command: `{r['command']}`", "",
-        f"Machine: {m['cpu']}, {m['logical_cpus']} logical CPUs, torch {m['torch']} with "
-        f"{m['torch_threads']} threads, stable-baselines3 {m['stable_baselines3']}; load average at start "
-        f"{m['loadavg_start'][0]:.2f}, at end {m['loadavg_end'][0]:.2f} (other jobs share these cores).", "",
+        f"Machine: {m['cpu']}, {m['logical_cpus']} logical CPUs, torch {m['torch']}, stable-baselines3 "
+        f"{m['stable_baselines3']}; 1-min load average {m['loadavg_start'][0]:.2f} at start and "
+        f"{m['loadavg_end'][0]:.2f} at end (other sessions' jobs share these 2 cores).", "",
         f"Batch {r['settings']['batch']}, observation {r['settings']['obs_dim']} (state), "
-        "noise 16 x 7 = 112, "
-        "2 critics; every update = critic + actor + temperature + Polyak. "
-        f"{r['settings']['rounds']} rounds, contenders alternating in shuffled order. "
-        "Other jobs share the 2 cores and a 2-thread run slows many-fold when they are busy, so the best "
-        "(least disturbed) round is the headline; the median of per-round ratios is given beside it.", "",
-        "| preset | hidden | learner | best round, updates/s | median (min) | ratio vs SB3, best | "
-        "ratio vs SB3, median of rounds |", "|---|---|---|---|---|---|---|",
+        "noise 16 x 7 = 112, 2 critics, same hidden widths for both; every update = critic + actor + "
+        f"temperature + Polyak. {r['settings']['rounds']} rounds per table, contenders alternating in "
+        "shuffled order within each round.", "",
+        "How to read it: with 2 threads a run slows many-fold whenever another job holds a core, so the "
+        "wall-clock figures below are noisy; `best` is the least-disturbed round. `CPU-time` rates use "
+        "process CPU seconds, which a descheduled process does not accrue: at 1 thread they are the "
+        "contention-robust comparison (at 2 threads they include OpenMP spin-waiting).", "",
     ]
-    for preset, res in r["throughput"].items():
-        hidden = "x".join(str(h) for h in get_preset(preset).critic_hidden_dims)
-        for name, c in res["contenders"].items():
-            lines.append(f"| {preset} | {hidden} | {name} | {c['best']:.1f} | {c['median']:.1f} "
-                         f"({c['min']:.1f}) | {c['ratio_vs_sb3_best']:.2f}x "
-                         f"| {c['ratio_vs_sb3_median']:.2f}x |")
-    comp = {p: res["compile_time_s"] for p, res in r["throughput"].items()
-            if res["compile_time_s"] is not None}
-    if comp:
-        lines += ["", "torch.compile start-up (first update, excluded from the rates): "
-                  + ", ".join(f"{p} {s:.1f} s" for p, s in comp.items()) + "."]
-    lines += ["", "Control latency, actor forward only (one observation, 1 thread, median of 200; the "
+    for threads, per_preset in r["throughput"].items():
+        lines += [f"## {threads} thread{'s' if threads != '1' else ''}", "",
+                  "| preset | hidden | learner | wall upd/s: best / median (min) | CPU-time upd/s (median) "
+                  "| ratio vs SB3: wall best | wall, median of rounds | CPU-time |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for preset, res in per_preset.items():
+            hidden = "x".join(str(h) for h in get_preset(preset).critic_hidden_dims)
+            for name, c in res["contenders"].items():
+                w, cp = c["wall"], c["cpu_time"]
+                lines.append(
+                    f"| {preset} | {hidden} | {name} | {w['best']:.1f} / {w['median']:.1f} ({w['min']:.1f}) "
+                    f"| {cp['median']:.1f} | {c['ratio_wall_best']:.2f}x "
+                    f"| {c['ratio_wall_median_of_rounds']:.2f}x | {c['ratio_cpu_time_median']:.2f}x |")
+        comp = {p: res["compile_time_s"] for p, res in per_preset.items()
+                if res["compile_time_s"] is not None}
+        if comp:
+            lines += ["", "torch.compile start-up (first update, excluded from the rates): "
+                      + ", ".join(f"{p} {s:.1f} s" for p, s in comp.items()) + "."]
+        lines.append("")
+    lines += ["Control latency, actor forward only (one observation, 1 thread, median of 200; the "
               "decoder's K Euler steps are not included yet):", "",
               "| preset | sample (ms) | deterministic (ms) |", "|---|---|---|"]
     for preset, lat in r["control_latency_1thread"].items():
