@@ -53,11 +53,18 @@ class BenchConfig:
     stiff_scales: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0)
     # Policy presets to benchmark: velocity cost sets how much solver bookkeeping matters.
     presets: tuple[str, ...] = ("cpu", "default")
+    repeats: int = 3  # timings keep the fastest of this many identical solves
     seed: int = 0
 
 
 QUICK = BenchConfig(
-    batch=64, single_samples=4, train_steps=600, train_pairs=4096, stiff_scales=(1.0, 3.0), presets=("cpu",)
+    batch=64,
+    single_samples=4,
+    train_steps=600,
+    train_pairs=4096,
+    stiff_scales=(1.0, 3.0),
+    presets=("cpu",),
+    repeats=1,
 )
 FULL = BenchConfig()
 
@@ -114,17 +121,26 @@ def _row(res: InversionResult, seconds_per_sample: float, **keys: Any) -> dict[s
     }
 
 
-def _run_solver(dec: FlowDecoder, cond, actions, solver: str, iters: int, batch1: int) -> list[dict]:
+def _timed(dec: FlowDecoder, actions, cond, iters: int, kw: dict[str, Any], repeats: int) -> InversionResult:
+    """Solve ``repeats`` times (deterministic) and keep the fastest wall time: on a shared machine
+    the minimum is the least disturbed measurement."""
+    best = None
+    for _ in range(repeats):
+        res = invert(dec, actions, cond, iters=iters, **kw)
+        if best is None or res.seconds < best.seconds:
+            best = res
+    return best
+
+
+def _run_solver(
+    dec: FlowDecoder, cond, actions, solver: str, iters: int, batch1: int, repeats: int
+) -> list[dict]:
     kw = SOLVERS[solver]
     rows = []
-    res = invert(dec, actions, cond, iters=iters, **kw)
+    res = _timed(dec, actions, cond, iters, kw, repeats)
     rows.append(_row(res, res.seconds / actions.shape[0], method=solver, M=iters, batch=actions.shape[0]))
-    secs = []
-    singles = []
-    for i in range(batch1):
-        r = invert(dec, actions[i : i + 1], cond[i : i + 1], iters=iters, **kw)
-        secs.append(r.seconds)
-        singles.append(r)
+    singles = [_timed(dec, actions[i : i + 1], cond[i : i + 1], iters, kw, repeats) for i in range(batch1)]
+    secs = [r.seconds for r in singles]
     merged = InversionResult(
         noise=torch.cat([r.noise for r in singles]),
         recon_mse=torch.cat([r.recon_mse for r in singles]),
@@ -213,8 +229,14 @@ def _targets_check(rows: list[dict]) -> dict[str, Any]:
                 "time_ratio_batch_1": aa1["seconds_per_sample"] / fp1["seconds_per_sample"],
             }
     out["reach_fixed_point_M16_in_range"] = reach
-    eight = [r for r in rows if r["method"] == "anderson" and r["regime"] == "in_range" and r["batch"] == big
-             and r["nfe_per_sample"] <= 8 * 10 + 1e-9]
+    eight = [
+        r
+        for r in rows
+        if r["method"] == "anderson"
+        and r["regime"] == "in_range"
+        and r["batch"] == big
+        and r["nfe_per_sample"] <= 8 * 10 + 1e-9
+    ]
     out["anderson_best_in_range_median_at_le_8_per_step"] = (
         min(r["mse_median"] for r in eight) if eight else None
     )
@@ -247,7 +269,7 @@ def run(cfg: BenchConfig, *, cache_dir: Path | None = None, progress: bool = Tru
         mine = []
         for regime, solver, M in tqdm(plan, desc=f"inversion bench ({preset})", disable=not progress):
             cond, actions = targets[regime]
-            for row in _run_solver(dec, cond, actions, solver, M, cfg.single_samples):
+            for row in _run_solver(dec, cond, actions, solver, M, cfg.single_samples, cfg.repeats):
                 mine.append({"policy": preset, "regime": regime, **row})
         rows += mine
         stiff_rows = _stiff_section(policy, *targets["in_range"], cfg.stiff_scales)
@@ -257,8 +279,12 @@ def run(cfg: BenchConfig, *, cache_dir: Path | None = None, progress: bool = Tru
         "benchmark": "inversion",
         "config": cfg.__dict__,
         "policies": policies,
-        "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-                    "torch": torch.__version__, "threads": torch.get_num_threads()},
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(),
+            "torch": torch.__version__,
+            "threads": torch.get_num_threads(),
+        },
         "rows": rows,
         "stiff": stiff,
         "targets": targets_by_policy,
@@ -276,23 +302,81 @@ def md_table(headers: list[str], rows: list[list[Any]]) -> str:
 def to_markdown(result: dict[str, Any]) -> str:
     """The benchmark as Markdown tables."""
     main = md_table(
-        ["policy", "regime", "solver", "M", "batch", "NFE/sample", "ms/sample", "mean MSE", "median MSE",
-         "P90 MSE", "noise RMS", "frac abs(z)>2.5", "converged"],
-        [[r["policy"], r["regime"], r["method"], r["M"], r["batch"], f"{r['nfe_per_sample']:.0f}",
-          f"{1e3 * r['seconds_per_sample']:.3f}", f"{r['mse_mean']:.2e}", f"{r['mse_median']:.2e}",
-          f"{r['mse_p90']:.2e}", f"{r['noise_rms']:.2f}", f"{r['frac_beyond_2.5']:.3f}",
-          f"{r['converged']:.2f}"]
-         for r in result["rows"]],
+        [
+            "policy",
+            "regime",
+            "solver",
+            "M",
+            "batch",
+            "NFE/sample",
+            "ms/sample",
+            "mean MSE",
+            "median MSE",
+            "P90 MSE",
+            "noise RMS",
+            "frac abs(z)>2.5",
+            "converged",
+        ],
+        [
+            [
+                r["policy"],
+                r["regime"],
+                r["method"],
+                r["M"],
+                r["batch"],
+                f"{r['nfe_per_sample']:.0f}",
+                f"{1e3 * r['seconds_per_sample']:.3f}",
+                f"{r['mse_mean']:.2e}",
+                f"{r['mse_median']:.2e}",
+                f"{r['mse_p90']:.2e}",
+                f"{r['noise_rms']:.2f}",
+                f"{r['frac_beyond_2.5']:.3f}",
+                f"{r['converged']:.2f}",
+            ]
+            for r in result["rows"]
+        ],
     )
     stiff = md_table(
-        ["policy", "s", "M", "max contraction", "FP converged", "AA converged", "FP median MSE",
-         "AA median MSE", "AA worse & labelled converged", "AA converged with MSE > 1e-6"],
-        [[r["policy"], f"{r['scale']:g}", r["M"], f"{r['max_observed_contraction']:.2f}",
-          f"{r['fp_converged']:.2f}", f"{r['aa_converged']:.2f}", f"{r['fp_mse_median']:.2e}",
-          f"{r['aa_mse_median']:.2e}", r["aa_worse_but_labelled_converged"],
-          r["aa_converged_with_mse_above_1e-6"]] for r in result["stiff"]],
+        [
+            "policy",
+            "s",
+            "M",
+            "max contraction",
+            "FP converged",
+            "AA converged",
+            "FP median MSE",
+            "AA median MSE",
+            "AA worse & labelled converged",
+            "AA converged with MSE > 1e-6",
+        ],
+        [
+            [
+                r["policy"],
+                f"{r['scale']:g}",
+                r["M"],
+                f"{r['max_observed_contraction']:.2f}",
+                f"{r['fp_converged']:.2f}",
+                f"{r['aa_converged']:.2f}",
+                f"{r['fp_mse_median']:.2e}",
+                f"{r['aa_mse_median']:.2e}",
+                r["aa_worse_but_labelled_converged"],
+                r["aa_converged_with_mse_above_1e-6"],
+            ]
+            for r in result["stiff"]
+        ],
     )
-    return "\n".join([
-        main, "", "Stiffened field `s * v` (safeguard check; in-range targets of that field):", "", stiff,
-        "", "Targets (per policy preset):", "", "```json", json.dumps(result["targets"], indent=2), "```",
-    ])
+    return "\n".join(
+        [
+            main,
+            "",
+            "Stiffened field `s * v` (safeguard check; in-range targets of that field):",
+            "",
+            stiff,
+            "",
+            "Targets (per policy preset):",
+            "",
+            "```json",
+            json.dumps(result["targets"], indent=2),
+            "```",
+        ]
+    )

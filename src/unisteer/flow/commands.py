@@ -25,7 +25,13 @@ def run_inversion(args: argparse.Namespace) -> int:
     cfg = benchmark.QUICK if args.quick else benchmark.FULL
     result = benchmark.run(cfg, cache_dir=args.cache, progress=not args.no_progress)
     result["command"] = "unisteer bench inversion" + (" --quick" if args.quick else "")
-    md = benchmark.to_markdown(result)
+    m = result["machine"]
+    header = (
+        f"Command: `{result['command']}` ({result['wall_seconds']:.0f} s). Machine: {m['platform']}, "
+        f"{m['processor']}, torch {m['torch']}, {m['threads']} thread(s); 2 cores, no GPU. Timings are the "
+        "fastest of repeated identical solves.\n"
+    )
+    md = header + "\n" + benchmark.to_markdown(result)
     print(md)
     if args.json_path is not None:
         args.json_path.parent.mkdir(parents=True, exist_ok=True)
