@@ -231,7 +231,9 @@ def main(argv: list[str] | None = None) -> None:
         for part in parts[1:]:
             result["tasks"].update(part["tasks"])
             result["meta"]["seconds"] += part["meta"]["seconds"]
+            result["meta"]["command"] += " && " + part["meta"]["command"]
         result["tasks"] = dict(sorted(result["tasks"].items()))
+        result["meta"]["command"] += " && python benchmarks/calibrate_shift.py " + " ".join(sys.argv[1:])
     else:
         t0 = time.perf_counter()
         tasks = {task: calibrate_task(task, args.scales, args.seeds, args) for task in args.tasks}
