@@ -78,3 +78,15 @@ def test_chunk_dataset_pads_with_last_action():
     np.testing.assert_array_equal(chunks[3], actions[[3, 4, 4, 4]])
     np.testing.assert_array_equal(chunks[4], actions[[4, 4, 4, 4]])
     np.testing.assert_array_equal(chunks[5], actions[0:4])
+
+
+def test_speed_jitter_gives_each_demonstrator_its_own_pace(tmp_path):
+    store = record_demos("pick_spoon", 3, tmp_path / "j", seed=0, speed_jitter=0.4, progress=False)
+    speeds = [e["expert_speed"] for e in store.episodes]
+    assert len(set(speeds)) == 3 and all(0.6 <= s <= 1.4 for s in speeds)
+    again = record_demos("pick_spoon", 3, tmp_path / "k", seed=0, speed_jitter=0.4, progress=False)
+    assert [e["expert_speed"] for e in again.episodes] == speeds  # seeded
+    lengths = [len(e) for e in load_episodes(tmp_path / "j")]
+    assert len(set(lengths)) > 1  # different paces give different trajectories
+    with pytest.raises(ValueError):
+        record_demos("pick_spoon", 1, tmp_path / "bad", speed_jitter=1.0, progress=False)

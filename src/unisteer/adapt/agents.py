@@ -24,7 +24,9 @@ def load_run_agent(run_dir: Path) -> tuple[SteeredAgent, dict[str, Any]]:
     ck = torch.load(Path(run_dir) / "checkpoint.pt", weights_only=False)
     if not ck.get("policy_dir"):
         raise ValueError(f"{run_dir}: the run does not record its base policy directory")
-    steered = SteeredPolicy(FlowMatchingPolicy.load(ck["policy_dir"]))
+    steered = SteeredPolicy(
+        FlowMatchingPolicy.load(ck["policy_dir"]), execute_steps=ck["config"].get("execute_steps")
+    )
     state_dim = int(steered.policy.config.state_dim)
     from unisteer.rl import SACConfig
 

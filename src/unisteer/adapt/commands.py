@@ -23,7 +23,9 @@ def run_pretrain(args: argparse.Namespace) -> int:
     from unisteer.adapt.pretrain import PretrainSpec, pretrain
 
     torch.set_num_threads(args.threads)
-    spec = PretrainSpec(args.task, args.n_demos, args.preset, args.seed, args.steps)
+    spec = PretrainSpec(
+        args.task, args.n_demos, args.preset, args.seed, args.steps, args.demo_noise, args.demo_speed_jitter
+    )
     out = pretrain(spec, runs_dir=args.runs, force=args.force, progress=not args.no_progress)
     print(json.dumps({"checkpoint": str(out), **json.loads((out / "pretrain.json").read_text())}))
     return 0
@@ -102,6 +104,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--preset", default="cpu", help="FlowMatchingPolicy preset (cpu, default)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--steps", type=int, default=None, help="gradient steps (default: the preset's)")
+    p.add_argument("--demo-noise", type=float, default=0.0, help="demonstrator position noise std (m)")
+    p.add_argument("--demo-speed-jitter", type=float, default=0.0, help="per-episode speed factor 1+U(-j,j)")
     p.add_argument("--force", action="store_true", help="retrain even if a checkpoint exists")
     p.set_defaults(func=run_pretrain)
 

@@ -32,6 +32,15 @@ class AdaptConfig:
     """Demonstrations the base policy is pretrained on (the paper warms pi0 up on 30)."""
     policy_seed: int = 0
     """Seed of the base policy's pretraining (fixed across adaptation seeds: one frozen policy)."""
+    policy_steps: int | None = None
+    """Pretraining gradient steps (None: the preset's ``train_steps``)."""
+    demo_noise: float = 0.0
+    """Position noise std (m) of the demonstrator that records the pretraining demos."""
+    demo_speed_jitter: float = 0.0
+    """Per-episode demonstrator speed factor ``1 + U(-j, j)``: human-like variety in the demos."""
+    execute_steps: int = 16
+    """Actions of each decoded 16-step chunk executed open loop before the next observation
+    (one RL step = one executed prefix; the human's corrections are executed the same way)."""
     # --- interaction budget ------------------------------------------------------------------
     total_env_steps: int = 20_000
     """Robot control steps (30 Hz) allowed, whoever acts; the run stops at the first episode end
@@ -129,6 +138,20 @@ class AdaptConfig:
             raise ValueError(f"target_clip must be in (0, 1], got {self.target_clip}")
         if self.pure_human_per_round > self.episodes_per_round:
             raise ValueError("pure_human_per_round cannot exceed episodes_per_round")
+
+    def pretrain_spec(self):
+        """The :class:`~unisteer.adapt.pretrain.PretrainSpec` of this run's base policy."""
+        from unisteer.adapt.pretrain import PretrainSpec
+
+        return PretrainSpec(
+            self.task,
+            self.n_demos,
+            self.policy_preset,
+            self.policy_seed,
+            self.policy_steps,
+            self.demo_noise,
+            self.demo_speed_jitter,
+        )
 
     @property
     def uses_human(self) -> bool:

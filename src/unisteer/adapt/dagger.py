@@ -45,9 +45,7 @@ class DAgger(RunBase):
         from unisteer.adapt.pretrain import ensure_demos
         from unisteer.envs.demos import chunk_dataset
 
-        episodes = ensure_demos(
-            self.cfg.task, self.cfg.n_demos, self.runs_dir, seed=self.cfg.policy_seed, progress=False
-        )
+        episodes = ensure_demos(self.cfg.pretrain_spec(), self.runs_dir, progress=False)
         return chunk_dataset(episodes, horizon=self.steered.horizon)
 
     def _persisted_rows(self) -> int:
@@ -80,7 +78,7 @@ class DAgger(RunBase):
             states.append(u.state_vector().astype(np.float32))
             res = execute_chunk(
                 self.env,
-                decision.chunk,
+                decision.chunk[: self.steered.execute_steps],
                 on_step=lambda env: states.append(env.state_vector().astype(np.float32)),
             )
             states.pop()  # the state after the last executed action starts the next chunk
@@ -135,4 +133,5 @@ class DAgger(RunBase):
 
     def eval_agent(self) -> SteeredAgent:
         """The fine-tuned copy, sampled with ``z ~ N(0, I)`` (a frozen snapshot of it)."""
-        return SteeredAgent(SteeredPolicy(copy.deepcopy(self.learner)), seed=0)
+        snapshot = SteeredPolicy(copy.deepcopy(self.learner), execute_steps=self.steered.execute_steps)
+        return SteeredAgent(snapshot, seed=0)

@@ -165,7 +165,7 @@ class Adaptation(RunBase):
                 rs.interventions += int(not prev_human)
             else:
                 chunk, z_store = proposed, z[0]
-            res = execute_chunk(self.env, chunk)
+            res = execute_chunk(self.env, chunk[: self.steered.execute_steps])
             next_actor_obs = self.steered.actor_obs(res.obs)
             transition = dict(terminated=res.terminated, truncated=res.truncated)
             if z_store is not None:

@@ -22,7 +22,7 @@ from tqdm.auto import tqdm
 
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.metrics import MetricLogger, read_metrics
-from unisteer.adapt.pretrain import PretrainSpec, pretrain
+from unisteer.adapt.pretrain import pretrain
 from unisteer.adapt.steered import SteeredAgent, SteeredPolicy
 from unisteer.envs import ID, OOD, make, task_class
 from unisteer.eval.protocol import evaluate
@@ -154,12 +154,13 @@ class RunBase:
             raise FileExistsError(f"{self.run_dir} is not empty; pass resume=True (--resume) to continue it")
         self.run_dir.mkdir(parents=True, exist_ok=True)
         if policy is None:
-            spec = PretrainSpec(cfg.task, cfg.n_demos, cfg.policy_preset, cfg.policy_seed)
-            self.policy_dir: str | None = str(pretrain(spec, runs_dir=runs_dir, progress=progress))
+            self.policy_dir: str | None = str(
+                pretrain(cfg.pretrain_spec(), runs_dir=runs_dir, progress=progress)
+            )
             policy = FlowMatchingPolicy.load(self.policy_dir)
         else:
             self.policy_dir = None
-        self.steered = SteeredPolicy(policy)
+        self.steered = SteeredPolicy(policy, execute_steps=cfg.execute_steps)
         self.fingerprint = policy_fingerprint(policy)
         self.task_cls = task_class(cfg.task)
         self.env = make(cfg.task, obs_mode=cfg.obs_mode, shift=cfg.shift)

@@ -30,13 +30,18 @@ class SteeredPolicy:
 
     Args:
         policy: the pretrained policy; it is put in eval mode and its parameters frozen.
+        execute_steps: how many actions of each decoded ``H``-step chunk are executed open loop
+            before the policy observes again (default: all ``H``).
     """
 
-    def __init__(self, policy: FlowMatchingPolicy) -> None:
+    def __init__(self, policy: FlowMatchingPolicy, *, execute_steps: int | None = None) -> None:
         self.policy = policy.eval().requires_grad_(False)
         self.decoder: FlowDecoder = policy.decoder()
         c = policy.config
         self.horizon, self.action_dim = c.horizon, c.action_dim
+        self.execute_steps = self.horizon if execute_steps is None else int(execute_steps)
+        if not 1 <= self.execute_steps <= self.horizon:
+            raise ValueError(f"execute_steps must be in [1, {self.horizon}], got {execute_steps}")
 
     @property
     def noise_shape(self) -> tuple[int, int]:
@@ -100,4 +105,4 @@ class SteeredAgent:
             z = torch.randn((1, *self.steered.noise_shape), generator=self.generator)
         else:
             z = self.noise_fn(self.steered.actor_obs(obs))
-        return self.steered.decode(z, cond)[0]
+        return self.steered.decode(z, cond)[0, : self.steered.execute_steps]

@@ -205,12 +205,16 @@ def record_demos(
     max_attempts: int | None = None,
     progress: bool = True,
     expert_kwargs: dict[str, Any] | None = None,
+    speed_jitter: float = 0.0,
 ) -> DemoStore:
     """Record ``n`` successful expert episodes from the ID region and append them to the store.
 
     Attempt ``k`` (counted over the store's whole life, so appending continues the seed sequence)
     resets with seed ``seed + k``; the placement is drawn from the ID region with that seed.
-    Failed attempts are not stored (their seeds are listed in the manifest).
+    Failed attempts are not stored (their seeds are listed in the manifest). With
+    ``speed_jitter = j`` each episode's expert speed is scaled by ``1 + U(-j, j)`` (seeded by the
+    episode), and ``expert_kwargs["action_noise"]`` gets a fresh noise stream per episode: the
+    variety of a human demonstrator rather than one scripted motion.
     """
     from unisteer.envs.experts import make_expert
     from unisteer.envs.registry import make
@@ -230,10 +234,12 @@ def record_demos(
         "control_hz": env.config.control_hz,
         "seed": seed,
         "expert": expert_kwargs,
+        "speed_jitter": speed_jitter,
     }
     store = DemoStore(out_dir, header=header)
     store.manifest.setdefault("failed_seeds", [])
-    expert = make_expert(task, **expert_kwargs)
+    if not 0.0 <= speed_jitter < 1.0:
+        raise ValueError(f"speed_jitter must be in [0, 1), got {speed_jitter}")
     limit = max_attempts if max_attempts is not None else max(10, 3 * n)
     done = attempts = 0
     bar = tqdm(total=n, desc=f"demos {task}", disable=not progress)
@@ -242,7 +248,13 @@ def record_demos(
             raise RuntimeError(f"{task}: only {done}/{n} successful demos after {attempts} attempts")
         attempts += 1
         ep_seed = seed + store.note_attempt()
+        # Human-like variety: each episode's demonstrator moves at its own pace (and, with
+        # action_noise, its own noise stream), so the demonstrations are not one scripted motion.
+        style = np.random.default_rng([seed, ep_seed])
+        speed = float(expert_kwargs.get("speed", 1.0)) * (1.0 + speed_jitter * style.uniform(-1.0, 1.0))
+        expert = make_expert(task, **{**expert_kwargs, "speed": speed, "seed": ep_seed})
         episode = _rollout(env, expert, ep_seed)
+        episode.meta["expert_speed"] = speed
         if episode.meta["success"]:
             store.append(episode)
             done += 1
