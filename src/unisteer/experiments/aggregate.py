@@ -1,0 +1,219 @@
+"""Reading finished runs and aggregating them over seeds (pure functions; no plotting, no I/O
+beyond reading run directories).
+
+Conventions: success values are fractions in [0, 1]; a :class:`Stat` holds the mean over seeds
+and the sample standard deviation (``ddof = 1``; None with a single seed); splits are ``id``,
+``ood`` and ``overall`` (``id`` / ``ood`` are None for fold_towel, which reports Overall only).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from unisteer.adapt.metrics import read_metrics
+
+SPLITS: tuple[str, ...] = ("id", "ood", "overall")
+CONTROL_HZ = 30.0
+
+
+@dataclass(frozen=True)
+class Stat:
+    """Mean and spread of one quantity over seeds (``n`` values that were not None)."""
+
+    mean: float | None
+    std: float | None
+    n: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"mean": self.mean, "std": self.std, "n": self.n}
+
+
+def stat(values: Iterable[float | None]) -> Stat:
+    """Mean and sample std (ddof=1) of the non-None values; std is None for one value, both None
+    for none."""
+    v = np.asarray([x for x in values if x is not None], np.float64)
+    if v.size == 0:
+        return Stat(None, None, 0)
+    if not np.isfinite(v).all():
+        raise ValueError(f"non-finite value among {v.tolist()}")
+    std = float(v.std(ddof=1)) if v.size > 1 else None
+    return Stat(float(v.mean()), std, int(v.size))
+
+
+@dataclass
+class RunResult:
+    """A finished run: its summary and its metrics records."""
+
+    run_dir: Path
+    summary: dict[str, Any]
+    evals: list[dict[str, Any]]
+    rounds: list[dict[str, Any]]
+
+    @property
+    def seed(self) -> int:
+        return int(self.summary["config"]["seed"])
+
+    @property
+    def initial(self) -> dict[str, Any]:
+        """The first evaluation: the frozen base policy with ``z ~ N(0, I)`` (policy "base")."""
+        rec = self.evals[0]
+        if rec.get("eval/policy") != "base":
+            raise ValueError(f"{self.run_dir}: the first evaluation is not the base policy: {rec}")
+        return rec
+
+    @property
+    def final(self) -> dict[str, Any]:
+        return self.evals[-1]
+
+    def success(self, split: str, *, which: str = "final") -> float | None:
+        rec = self.initial if which == "initial" else self.final
+        return rec.get(f"eval/{split}")
+
+
+def load_run(run_dir: Path) -> RunResult | None:
+    """The run in ``run_dir``, or None while it has no ``summary.json`` (not finished)."""
+    path = Path(run_dir) / "summary.json"
+    if not path.exists():
+        return None
+    evals = read_metrics(run_dir, "eval")
+    if not evals:
+        raise ValueError(f"{run_dir}: summary.json exists but metrics.jsonl has no eval records")
+    return RunResult(Path(run_dir), json.loads(path.read_text()), evals, read_metrics(run_dir, "round"))
+
+
+# ---------------------------------------------------------------------- success (Tables 1 and 4)
+def success_stats(runs: Sequence[RunResult], *, which: str = "final") -> dict[str, Stat]:
+    """``split -> Stat`` over the runs (one per seed)."""
+    return {s: stat(r.success(s, which=which) for r in runs) for s in SPLITS}
+
+
+def average_overall(per_task: dict[str, Sequence[RunResult]], *, which: str = "final") -> Stat:
+    """The average row: mean over tasks of the Overall success.
+
+    The mean is the mean of the per-task means; the spread is the std over seeds of each seed's
+    task-average, using the seeds finished on every task (``n`` counts them).
+    """
+    if not per_task:
+        return Stat(None, None, 0)
+    task_means = [success_stats(runs, which=which)["overall"].mean for runs in per_task.values()]
+    if any(m is None for m in task_means):
+        return Stat(None, None, 0)
+    by_seed = [{r.seed: r.success("overall", which=which) for r in runs} for runs in per_task.values()]
+    common = set.intersection(*(set(d) for d in by_seed))
+    seed_avgs = stat(float(np.mean([d[s] for d in by_seed])) for s in sorted(common))
+    return Stat(float(np.mean(task_means)), seed_avgs.std, seed_avgs.n)
+
+
+def training_time(runs: Sequence[RunResult]) -> dict[str, Stat]:
+    """``train_seconds`` (wall time minus evaluation) and robot minutes (``env_steps / 30 / 60``)
+    of the final record, over seeds."""
+    return {
+        "train_seconds": stat(r.final["train_seconds"] for r in runs),
+        "robot_minutes": stat(r.final["env_steps"] / CONTROL_HZ / 60 for r in runs),
+        "env_steps": stat(r.final["env_steps"] for r in runs),
+    }
+
+
+# ---------------------------------------------------------------------- Table 2
+def _weighted(rounds: Sequence[dict[str, Any]], key: str) -> float | None:
+    """Mean of a per-round mean ``key`` weighted by the round's corrected chunks (= inversions)."""
+    pairs = [(r[key], r["human/chunks"]) for r in rounds if r.get(key) is not None and r["human/chunks"] > 0]
+    total = sum(w for _, w in pairs)
+    return sum(v * w for v, w in pairs) / total if total else None
+
+
+def supervision_costs(run: RunResult) -> dict[str, float | None]:
+    """Table 2's numbers for one UniSteer run.
+
+    * ``inversion_seconds``: total solver time of the run's corrections, ``sum over rounds of
+      inversion/seconds_mean * human/chunks`` (None for ``direct``, which never inverts);
+    * ``total_seconds``: ``train_seconds`` at the end (wall time minus evaluation: environment,
+      human, inversion and updates); ``training_seconds = total - inversion``;
+    * ``action_loss``: mean over corrections of the exact inverse's recon MSE (normalised action
+      units); ``action_loss_target``: the same for the SFT target after bringing it inside the
+      noise bound (what the actor is trained towards);
+    * ``success``: final Overall; ``correction_trajectories``: mixed + pure-human episodes;
+      ``corrected_chunks``.
+    """
+    rounds = run.rounds
+    has_inv = any(r.get("inversion/seconds_mean") is not None for r in rounds)
+    inv = (
+        sum(r.get("inversion/seconds_mean", 0.0) * r["human/chunks"] for r in rounds if r.get("inversion/seconds_mean"))
+        if has_inv
+        else None
+    )
+    total = float(run.final["train_seconds"])
+    return {
+        "inversion_seconds": inv,
+        "training_seconds": total - (inv or 0.0),
+        "total_seconds": total,
+        "action_loss": _weighted(rounds, "inversion/recon_mse_mean"),
+        "action_loss_target": _weighted(rounds, "inversion/handled_recon_mse_mean"),
+        "success": run.success("overall"),
+        "correction_trajectories": float(sum(r["rollout/mixed"] + r["rollout/pure_human"] for r in rounds)),
+        "corrected_chunks": float(sum(r["human/chunks"] for r in rounds)),
+    }
+
+
+def supervision_stats(runs: Sequence[RunResult]) -> dict[str, Stat]:
+    per_run = [supervision_costs(r) for r in runs]
+    keys = per_run[0].keys() if per_run else ()
+    return {k: stat(p[k] for p in per_run) for k in keys}
+
+
+# ---------------------------------------------------------------------- Figure 3
+COMPOSITION: tuple[str, ...] = ("model_only", "mixed", "pure_human")
+
+
+def composition_per_round(runs: Sequence[RunResult]) -> dict[str, list[float]]:
+    """Mean episodes per round of each kind over ``runs`` (any tasks and seeds): ``kind ->
+    [round 1, round 2, ...]``; round r averages the runs that reached it."""
+    n = max((len(r.rounds) for r in runs), default=0)
+    out: dict[str, list[float]] = {}
+    for kind in COMPOSITION:
+        out[kind] = [
+            float(np.mean([r.rounds[i][f"rollout/{kind}"] for r in runs if len(r.rounds) > i])) for i in range(n)
+        ]
+    return out
+
+
+def pure_human_per_round(runs: Sequence[RunResult]) -> Stat:
+    """Pure-human trajectories per round (each run's ``summary.json`` value), over runs."""
+    return stat(r.summary["pure_human_per_round"] for r in runs)
+
+
+def success_curve(run: RunResult, x_key: str) -> tuple[np.ndarray, np.ndarray]:
+    """``(x, overall)`` of every evaluation of ``run`` (x: ``env_steps`` or ``train_seconds``)."""
+    x = np.asarray([e[x_key] for e in run.evals], np.float64)
+    y = np.asarray([e["eval/overall"] for e in run.evals], np.float64)
+    return x, y
+
+
+def step_interp(x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """The success in force at each grid point: the latest evaluation at or before it (the first
+    one before the first, the last after the end of the run)."""
+    idx = np.searchsorted(x, grid, side="right") - 1
+    return y[np.clip(idx, 0, len(y) - 1)]
+
+
+def average_curve(
+    per_task: dict[str, Sequence[RunResult]], x_key: str, grid: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Success over ``grid`` averaged over tasks: ``(mean over seeds, std over seeds, n seeds)``
+    of each seed's task-averaged curve, using the seeds finished on every task."""
+    by_seed = [{r.seed: r for r in runs} for runs in per_task.values()]
+    seeds = sorted(set.intersection(*(set(d) for d in by_seed))) if by_seed else []
+    curves = np.asarray(
+        [np.mean([step_interp(*success_curve(d[s], x_key), grid) for d in by_seed], axis=0) for s in seeds]
+    )
+    if not len(curves):
+        return np.full_like(grid, math.nan), np.full_like(grid, math.nan), 0
+    std = curves.std(axis=0, ddof=1) if len(curves) > 1 else np.zeros_like(grid)
+    return curves.mean(axis=0), std, len(curves)

@@ -1,0 +1,249 @@
+"""Configuration of a paper reproduction (``unisteer experiment paper``): one dataclass per table.
+
+A preset fixes, for every run of every table, the :class:`~unisteer.adapt.AdaptConfig` fields
+that make the comparison fair: the interaction budget per task (env steps at 30 Hz, whoever acts),
+the seeds, the evaluation placements (the 20-trial protocol, fixed by the task), the noise bound
+and the SAC settings. Those live in :attr:`ExperimentPreset.common` and apply to every method;
+:attr:`ExperimentPreset.method_overrides` may only touch method-specific fields (e.g. DAgger's
+fine-tuning steps), never a shared one (see :data:`SHARED_FIELDS`).
+
+Budget mapping: the paper adapts 45 (pick_spoon), 60 (stack_blocks, insert_square) and 100
+(fold_towel) minutes per task on a 30 Hz robot, i.e. 81 000 / 108 000 / 108 000 / 180 000 control
+steps (:data:`PAPER_MINUTES`, :func:`paper_env_steps`). Our CPU budgets are far smaller;
+:meth:`ExperimentPreset.budget_table` states the ratio for each task.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any
+
+from unisteer.adapt.config import METHODS, SCHEDULES, AdaptConfig
+
+CONTROL_HZ = 30.0
+"""Control rate of the paper's robot (and of our environments): env steps per second."""
+
+PAPER_MINUTES: dict[str, float] = {"pick_spoon": 45, "stack_blocks": 60, "insert_square": 60, "fold_towel": 100}
+"""The paper's Table 1 training time per task (minutes of robot interaction)."""
+
+SHARED_FIELDS: frozenset[str] = frozenset(
+    {
+        "task",
+        "method",
+        "seed",
+        "total_env_steps",
+        "episodes_per_round",
+        "warmup_episodes",
+        "ood_fraction",
+        "eval_every_rounds",
+        "sac_preset",
+        "noise_bound",
+        "utd_ratio",
+        "policy_preset",
+        "n_demos",
+        "policy_seed",
+        "obs_mode",
+        "shift",
+    }
+)
+"""AdaptConfig fields every method must share (set in ``common``, never per method or variant)."""
+
+ALL_TABLES: tuple[int, ...] = (1, 2, 3, 4)
+
+
+def paper_env_steps(task: str) -> int:
+    """The paper's interaction budget for ``task`` in env steps (minutes * 60 s * 30 Hz)."""
+    return int(PAPER_MINUTES[task] * 60 * CONTROL_HZ)
+
+
+def _check_fields(where: str, overrides: dict[str, Any], *, allow_shared: bool) -> None:
+    known = {f.name for f in fields(AdaptConfig)}
+    unknown = set(overrides) - known
+    if unknown:
+        raise ValueError(f"{where}: unknown AdaptConfig fields {sorted(unknown)}")
+    shared = set(overrides) & SHARED_FIELDS
+    if shared and not allow_shared:
+        raise ValueError(
+            f"{where}: {sorted(shared)} must be the same for every method; set them in `common`"
+        )
+
+
+@dataclass
+class Table1Config:
+    """Table 1 and Figure 3: every method on every task after adaptation."""
+
+    tasks: tuple[str, ...] = ("pick_spoon", "stack_blocks", "insert_square", "fold_towel")
+    """Tasks of the main comparison (the average row averages their Overall success)."""
+    methods: tuple[str, ...] = ("unisteer", "dsrl", "dagger")
+    """Methods compared; the initial policy is every run's first evaluation (policy ``base``)."""
+
+    def __post_init__(self) -> None:
+        self.tasks, self.methods = tuple(self.tasks), tuple(self.methods)
+        bad = set(self.methods) - set(METHODS)
+        if bad:
+            raise ValueError(f"table1.methods: unknown methods {sorted(bad)}; known {METHODS}")
+
+
+@dataclass
+class AblationConfig:
+    """Table 2 or Table 4: UniSteer variants (AdaptConfig overrides) on a few tasks.
+
+    A variant equal to the UniSteer run of Table 1 (e.g. ``supervision=fixed_point``) reuses that
+    run: identical configurations are run once.
+    """
+
+    tasks: tuple[str, ...] = ("pick_spoon", "insert_square")
+    variants: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Row name -> UniSteer AdaptConfig overrides (non-shared fields only)."""
+
+    def __post_init__(self) -> None:
+        self.tasks = tuple(self.tasks)
+        if not self.variants:
+            raise ValueError("an ablation needs at least one variant")
+        for name, ov in self.variants.items():
+            _check_fields(f"variant {name!r}", ov, allow_shared=False)
+
+
+def table2_default() -> AblationConfig:
+    """Table 2: how corrections supervise the actor (paper: fixed point vs optimisation vs direct)."""
+    return AblationConfig(
+        variants={
+            "fixed_point": {"supervision": "fixed_point"},
+            "optimize": {"supervision": "optimize"},
+            "direct": {"supervision": "direct"},
+        }
+    )
+
+
+def table4_default() -> AblationConfig:
+    """Table 4: the per-step order of SFT and RL updates."""
+    return AblationConfig(variants={s: {"schedule": s} for s in SCHEDULES})
+
+
+@dataclass
+class Table3Config:
+    """Table 3: offline inversion of every correction the Table 1 UniSteer runs collected."""
+
+    fixed_point_iters: tuple[int, ...] = (4, 8, 16, 32)
+    """M values of the paper's plain fixed-point solver."""
+    anderson_iters: tuple[int, ...] = (4, 8)
+    """M values of our accelerated (Anderson, memory 3) solver, shown beside it."""
+    batch_size: int = 1
+    """Corrections inverted per solver call; 1 is the online setting (one correction per chunk),
+    so "time per sample" is what the adaptation loop pays."""
+    max_samples: int | None = None
+    """Cap on the corrections used (an evenly spaced subset, deterministic); None uses all."""
+
+    def __post_init__(self) -> None:
+        self.fixed_point_iters = tuple(int(m) for m in self.fixed_point_iters)
+        self.anderson_iters = tuple(int(m) for m in self.anderson_iters)
+        if any(m < 1 for m in (*self.fixed_point_iters, *self.anderson_iters)) or self.batch_size < 1:
+            raise ValueError("table3: iteration counts and batch_size must be >= 1")
+        if self.max_samples is not None and self.max_samples < 1:
+            raise ValueError("table3.max_samples must be >= 1 or None")
+
+
+@dataclass
+class TargetsConfig:
+    """The issue's headline targets (checked from the data by the report, never assumed)."""
+
+    unisteer_overall: float = 0.90
+    """UniSteer's average Overall success (fraction)."""
+    initial_range: tuple[float, float] = (0.10, 0.35)
+    """The range the initial policy's average Overall should start in (the paper: 10-35 %)."""
+    margin_over_baselines: float = 0.25
+    """UniSteer's lead over DSRL and over DAgger in average Overall (fraction; paper +0.35/+0.30)."""
+    pure_human_per_round: float = 1.0
+    """Most pure-human trajectories per round UniSteer may use on average (paper 0.98; DAgger 8)."""
+    ood_margin: float = 0.25
+    """"OOD well above DSRL's": UniSteer's mean OOD over the position-based tasks exceeds DSRL's by
+    at least this (fraction)."""
+
+
+@dataclass
+class ExperimentPreset:
+    """Everything a reproduction runs; see the module docstring for the fairness rules."""
+
+    name: str
+    seeds: tuple[int, ...] = (0, 1, 2)
+    """Adaptation seeds (the base policy is the same for all: ``policy_seed`` in ``common``)."""
+    budget_env_steps: dict[str, int] = field(default_factory=dict)
+    """Interaction budget per task (env steps at 30 Hz, whoever acts), equal for every method."""
+    common: dict[str, Any] = field(default_factory=dict)
+    """AdaptConfig overrides applied to every run (shared settings: noise bound, SAC, rounds...)."""
+    method_overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Per-method AdaptConfig overrides (method-specific fields only)."""
+    table1: Table1Config = field(default_factory=Table1Config)
+    table2: AblationConfig = field(default_factory=table2_default)
+    table3: Table3Config = field(default_factory=Table3Config)
+    table4: AblationConfig = field(default_factory=table4_default)
+    targets: TargetsConfig = field(default_factory=TargetsConfig)
+    tables: tuple[int, ...] = ALL_TABLES
+    """Which tables to run and report (Table 3 and Figure 3 use Table 1's runs)."""
+    expected_minutes: float | None = None
+    """Measured (or estimated, see the preset's file) wall time on 2 cores, for the docs."""
+
+    def __post_init__(self) -> None:
+        self.seeds = tuple(int(s) for s in self.seeds)
+        self.tables = tuple(sorted(set(int(t) for t in self.tables)))
+        if len(set(self.seeds)) != len(self.seeds) or not self.seeds:
+            raise ValueError(f"seeds must be distinct and non-empty, got {self.seeds}")
+        if set(self.tables) - set(ALL_TABLES):
+            raise ValueError(f"tables must be a subset of {ALL_TABLES}, got {self.tables}")
+        _check_fields("common", self.common, allow_shared=True)
+        for reserved in ("task", "method", "seed", "total_env_steps"):
+            if reserved in self.common:
+                raise ValueError(f"common: {reserved!r} is set by the runner (budget_env_steps, seeds)")
+        for method, ov in self.method_overrides.items():
+            if method not in METHODS:
+                raise ValueError(f"method_overrides: unknown method {method!r}")
+            _check_fields(f"method_overrides[{method!r}]", ov, allow_shared=False)
+        missing = set(self.all_tasks()) - set(self.budget_env_steps)
+        if missing:
+            raise ValueError(f"budget_env_steps has no budget for tasks {sorted(missing)}")
+        for task, steps in self.budget_env_steps.items():
+            if task not in PAPER_MINUTES:
+                raise ValueError(f"budget_env_steps: unknown task {task!r}")
+            if int(steps) < 1:
+                raise ValueError(f"budget_env_steps[{task!r}] must be >= 1")
+
+    def all_tasks(self) -> tuple[str, ...]:
+        """Tasks used by the selected tables, in first-use order."""
+        groups = {1: self.table1.tasks, 2: self.table2.tasks, 3: self.table1.tasks, 4: self.table4.tasks}
+        tasks: list[str] = []
+        for table in self.tables:
+            tasks += [t for t in groups[table] if t not in tasks]
+        return tuple(tasks)
+
+    def adapt_config(self, task: str, method: str, seed: int, overrides: dict[str, Any] | None = None) -> AdaptConfig:
+        """The AdaptConfig of one run: defaults < common < method overrides < variant overrides."""
+        data: dict[str, Any] = AdaptConfig().to_dict()
+        data.update(self.common)
+        data.update(self.method_overrides.get(method, {}))
+        data.update(overrides or {})
+        data.update(task=task, method=method, seed=int(seed), total_env_steps=int(self.budget_env_steps[task]))
+        return AdaptConfig.from_dict(data)
+
+    def budget_table(self) -> list[dict[str, Any]]:
+        """Per task: our budget (steps, robot minutes) against the paper's, and the ratio."""
+        rows = []
+        for task in self.all_tasks():
+            steps = int(self.budget_env_steps[task])
+            rows.append(
+                {
+                    "task": task,
+                    "env_steps": steps,
+                    "robot_minutes": steps / CONTROL_HZ / 60,
+                    "paper_minutes": PAPER_MINUTES[task],
+                    "paper_env_steps": paper_env_steps(task),
+                    "fraction_of_paper": steps / paper_env_steps(task),
+                }
+            )
+        return rows
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)

@@ -1,0 +1,124 @@
+"""Table 3: every correction the UniSteer runs collected, inverted offline with each solver.
+
+A correction is one row of a run's ``demo_buffer.journal``: the policy-normalised state and the
+executed correction ``action_h: (H, 7)`` in environment units. For each solver setting the state's
+``cond`` is recomputed with the run's frozen base policy, the correction is normalised
+(``SteeredPolicy.normalize_chunk``) and inverted; the recovered noise is decoded and compared with
+the correction: ``action loss = mean((G(s, z_hat) - a_h)**2)`` over H x A in normalised action
+units (``InversionResult.recon_mse``). Time per sample is the solver's wall time divided by the
+corrections it solved (``batch_size`` per call; 1 is the online setting).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from unisteer.adapt.steered import SteeredPolicy
+from unisteer.experiments.config import Table3Config
+from unisteer.policies import FlowMatchingPolicy
+from unisteer.rl import DemoBuffer
+
+
+@dataclass
+class Corrections:
+    """The corrections of runs that share one base policy."""
+
+    policy_dir: str
+    state: np.ndarray
+    """``(N, D)`` float32, environment units (unnormalised)."""
+    action_h: np.ndarray
+    """``(N, H, 7)`` float32, environment units."""
+
+
+def collect_corrections(run_dirs: list[Path]) -> list[Corrections]:
+    """Read the demo journals of finished UniSteer runs, grouped by base policy.
+
+    Raises:
+        ValueError: a run has no ``policy_dir`` in its summary (built from an in-memory policy).
+    """
+    groups: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
+    policies: dict[str, SteeredPolicy] = {}
+    for run_dir in run_dirs:
+        summary = json.loads((Path(run_dir) / "summary.json").read_text())
+        journal = Path(run_dir) / "demo_buffer.journal"
+        rows = int(summary.get("correction_rows", 0))
+        if rows == 0 or not journal.exists():
+            continue
+        pdir = summary.get("policy_dir")
+        if not pdir:
+            raise ValueError(f"{run_dir}: summary.json has no policy_dir; cannot recompute cond")
+        if pdir not in policies:
+            policies[pdir] = SteeredPolicy(FlowMatchingPolicy.load(pdir))
+        buf = DemoBuffer.from_journal(journal, max(rows, 1), resume=False)
+        n = len(buf)
+        norm_state = torch.as_tensor(buf.data["obs/state"][:n])
+        state = policies[pdir].policy.state_normalizer.unnormalize(norm_state).float().numpy()
+        groups.setdefault(pdir, []).append((state, np.asarray(buf.data["action_h"][:n], np.float32)))
+    return [
+        Corrections(p, np.concatenate([s for s, _ in g]), np.concatenate([a for _, a in g]))
+        for p, g in groups.items()
+    ]
+
+
+def _subsample(sets: list[Corrections], max_samples: int | None) -> list[Corrections]:
+    total = sum(len(c.state) for c in sets)
+    if max_samples is None or total <= max_samples:
+        return sets
+    out = []
+    for c in sets:  # the same fraction of each group, evenly spaced
+        k = max(1, round(len(c.state) * max_samples / total))
+        idx = np.linspace(0, len(c.state) - 1, k).round().astype(int)
+        out.append(Corrections(c.policy_dir, c.state[idx], c.action_h[idx]))
+    return out
+
+
+def solver_settings(cfg: Table3Config) -> list[tuple[str, int]]:
+    """``(method, M)`` rows of the table: fixed point first (the paper's), then Anderson."""
+    return [("fixed_point", m) for m in cfg.fixed_point_iters] + [("anderson", m) for m in cfg.anderson_iters]
+
+
+def inversion_table(sets: list[Corrections], cfg: Table3Config) -> list[dict[str, Any]]:
+    """One row per solver setting: ``{"solver", "M", "samples", "seconds_per_sample",
+    "loss_mean", "loss_median", "loss_p90", "nfe_mean", "converged_fraction"}`` (losses in
+    normalised action units squared)."""
+    sets = _subsample(sets, cfg.max_samples)
+    steered = {c.policy_dir: SteeredPolicy(FlowMatchingPolicy.load(c.policy_dir)) for c in sets}
+    rows = []
+    for method, m in solver_settings(cfg):
+        mse: list[torch.Tensor] = []
+        nfe: list[torch.Tensor] = []
+        conv: list[torch.Tensor] = []
+        seconds = 0.0
+        for c in sets:
+            sp = steered[c.policy_dir]
+            for lo in range(0, len(c.state), cfg.batch_size):
+                hi = min(lo + cfg.batch_size, len(c.state))
+                cond = sp.decoder.encode({"state": torch.as_tensor(c.state[lo:hi]).to(sp.policy.dtype)})
+                res = sp.invert(c.action_h[lo:hi], cond, method=method, iters=m)
+                seconds += res.seconds
+                mse.append(res.recon_mse.double())
+                nfe.append(res.nfe.double())
+                conv.append(res.converged.double())
+        if not mse:
+            break
+        loss = torch.cat(mse)
+        rows.append(
+            {
+                "solver": method,
+                "M": m,
+                "samples": int(loss.numel()),
+                "seconds_per_sample": seconds / loss.numel(),
+                "loss_mean": float(loss.mean()),
+                "loss_median": float(loss.median()),
+                "loss_p90": float(torch.quantile(loss, 0.9)),
+                "nfe_mean": float(torch.cat(nfe).mean()),
+                "converged_fraction": float(torch.cat(conv).mean()),
+            }
+        )
+    return rows

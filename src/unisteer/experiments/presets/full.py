@@ -1,0 +1,66 @@
+"""``full``: the reproduction of Tables 1-4 and Figure 3 on all four tasks, 3 seeds.
+
+Budget: the paper's minutes per task scaled by 1/27 (45 min -> 3 000 steps = 1.7 robot minutes;
+60 min -> 4 000 steps = 2.2; 100 min -> 6 700 steps = 3.7), the same for every method. Rounds of 8
+episodes (the paper's: DAgger's 8 human trajectories per round), 1 pure-human trajectory per round
+for UniSteer, an evaluation after every round. Sized for about 2 hours on 2 cores with
+``--jobs 2`` (an estimate from the quick preset's per-step costs; see docs/experiments.md), and
+resumable in pieces with ``--resume``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from unisteer.experiments.config import (
+    PAPER_MINUTES,
+    ExperimentPreset,
+    Table1Config,
+    Table3Config,
+    table2_default,
+    table4_default,
+)
+
+TASKS = ("pick_spoon", "stack_blocks", "insert_square", "fold_towel")
+
+
+def make(
+    *,
+    seeds: tuple[int, ...] = (0, 1, 2),
+    budget_scale: float = 1 / 27,
+    budget: int | None = None,
+    tasks: tuple[str, ...] = TASKS,
+    methods: tuple[str, ...] = ("unisteer", "dsrl", "dagger"),
+    episodes_per_round: int = 8,
+    tables: tuple[int, ...] = (1, 2, 3, 4),
+    common: dict[str, Any] | None = None,
+) -> ExperimentPreset:
+    """The full preset. Budget per task: ``budget`` env steps if given, else the paper's
+    ``minutes * 60 * 30 * budget_scale`` rounded to 100 steps."""
+    if budget is not None:
+        budgets = dict.fromkeys(tasks, int(budget))
+    else:
+        budgets = {t: int(round(PAPER_MINUTES[t] * 60 * 30 * budget_scale, -2)) for t in tasks}
+    t2, t4 = table2_default(), table4_default()
+    t2.tasks = t4.tasks = tuple(t for t in t2.tasks if t in tasks) or tuple(tasks[:1])
+    return ExperimentPreset(
+        name="full",
+        seeds=seeds,
+        budget_env_steps=budgets,
+        common={
+            "episodes_per_round": episodes_per_round,
+            "warmup_episodes": 4,
+            "eval_every_rounds": 1,
+            "noise_bound": 2.0,
+            "sac_preset": "cpu",
+            "utd_ratio": 2,
+            "pure_human_per_round": 1,
+            **(common or {}),
+        },
+        table1=Table1Config(tasks=tasks, methods=methods),
+        table2=t2,
+        table3=Table3Config(fixed_point_iters=(4, 8, 16, 32), anderson_iters=(4, 8), max_samples=2000),
+        table4=t4,
+        tables=tables,
+        expected_minutes=120.0,
+    )
