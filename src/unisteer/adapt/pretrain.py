@@ -91,8 +91,11 @@ def pretrain(
     out = checkpoint_dir(runs_dir, spec)
     if not force and (out / "pretrain.json").exists():
         try:
-            FlowMatchingPolicy.load(out)
-            return out
+            cached = FlowMatchingPolicy.load(out)
+            wanted = presets.get(spec.preset, state_dim=cached.config.state_dim)
+            if cached.config == wanted:
+                return out
+            print(f"note: retraining {out} (its config differs from the current {spec.preset!r} preset)")
         except ValueError as err:  # written by an older version: retrain
             print(f"note: retraining {out} ({err})")
     episodes = ensure_demos(spec, runs_dir, progress=progress)

@@ -70,7 +70,11 @@ class FlowMatchingPolicyConfig:
     time_scale: float = 0.999
     """Training times are ``t = time_scale * (1 - u)``, ``u ~ Beta``; keeps t away from 1."""
     norm_min_std: float = 1e-3
-    """Floor on per-dimension std in the normalisers (original units); clamped dims are recorded."""
+    """Floor on the action normaliser's per-dimension std (original units); clamped dims are recorded."""
+    state_min_std: float = 0.02
+    """Floor of the state normaliser's std (state units: m, rad). A dimension that barely varies
+    in the demonstrations (an object's height on a fixed table) would otherwise turn a 1 cm
+    change at deployment into a ten-sigma input; real policies are not that brittle."""
     # --- optimisation (defaults for train_policy) ---------------------------------------------
     lr: float = 3e-4
     """AdamW learning rate (peak of the cosine schedule)."""
@@ -131,8 +135,8 @@ class FlowMatchingPolicyConfig:
             raise ValueError("time_beta_alpha and time_beta_beta must be > 0")
         if not 0 < self.time_scale <= 1:
             raise ValueError(f"time_scale must be in (0, 1], got {self.time_scale}")
-        if self.norm_min_std <= 0 or self.lr <= 0 or self.weight_decay < 0:
-            raise ValueError("need norm_min_std > 0, lr > 0, weight_decay >= 0")
+        if self.norm_min_std <= 0 or self.state_min_std <= 0 or self.lr <= 0 or self.weight_decay < 0:
+            raise ValueError("need norm_min_std > 0, state_min_std > 0, lr > 0, weight_decay >= 0")
         if self.warmup_steps < 0 or not 0 <= self.min_lr_ratio <= 1:
             raise ValueError("need warmup_steps >= 0 and 0 <= min_lr_ratio <= 1")
 

@@ -48,7 +48,7 @@ class FlowMatchingPolicy(nn.Module):
         with torch.random.fork_rng(devices=[]):
             if seed is not None:
                 torch.manual_seed(seed)
-            self.state_normalizer = Normalizer(c.state_dim, name="state", min_std=c.norm_min_std)
+            self.state_normalizer = Normalizer(c.state_dim, name="state", min_std=c.state_min_std)
             self.action_normalizer = Normalizer(c.action_dim, name="action", min_std=c.norm_min_std)
             self.image_encoder: ImageEncoder | None = None
             enc_in = c.state_dim
