@@ -1,24 +1,34 @@
 """``unisteer demo``: the main job on the built-in default (what ``make demo`` runs).
 
-Until the adaptation loop lands this is the quick inversion benchmark.
+A short UniSteer adaptation of the pick_spoon base policy with the simulated human: records the
+30 demonstrations and pretrains the base policy on a first run (cached under ``runs/``), adapts
+under the deployment shift and prints the before/after ID / OOD / Overall table.
 """
 
 from __future__ import annotations
 
 import argparse
+import shutil
 from pathlib import Path
 
 
 def run_demo(args: argparse.Namespace) -> int:
-    from unisteer.flow.commands import run_inversion
+    from unisteer.adapt.commands import run_adapt
 
-    ns = argparse.Namespace(quick=True, json_path=None, md_path=None, cache=args.cache, threads=args.threads,
-                            no_progress=False)
-    return run_inversion(ns)
+    out = Path(args.runs) / "demo" / f"{args.task}-unisteer"
+    if out.exists():
+        shutil.rmtree(out)  # the demo reruns the adaptation; demos and base policy stay cached
+    ns = argparse.Namespace(task=args.task, method="unisteer", seed=0, budget=args.budget, set=args.set,
+                            out=out, runs=args.runs, resume=False, no_progress=False, tensorboard=False,
+                            threads=args.threads)
+    return run_adapt(ns)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="run the main job on the built-in default (make demo)")
-    p.add_argument("--cache", type=Path, default=Path("runs/cache"), help="reusable artefacts")
-    p.add_argument("--threads", type=int, default=2)
+    p = sub.add_parser("demo", help="a short UniSteer adaptation with the simulated human (make demo)")
+    p.add_argument("--task", default="pick_spoon")
+    p.add_argument("--budget", type=int, default=4000, help="interaction budget in env steps")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="AdaptConfig override (see adapt)")
+    p.add_argument("--runs", type=Path, default=Path("runs"), help="cache of demos and base policies")
+    p.add_argument("--threads", type=int, default=1)
     p.set_defaults(func=run_demo)
