@@ -92,8 +92,9 @@ def pretrain(
     if not force and (out / "pretrain.json").exists():
         try:
             cached = FlowMatchingPolicy.load(out)
-            wanted = presets.get(spec.preset, state_dim=cached.config.state_dim)
-            if cached.config == wanted:
+            wanted = presets.get(spec.preset, state_dim=cached.config.state_dim).to_dict()
+            # Compare the file itself: a field added since it was written must also retrain.
+            if json.loads((out / "config.json").read_text()).get("config") == wanted:
                 return out
             print(f"note: retraining {out} (its config differs from the current {spec.preset!r} preset)")
         except ValueError as err:  # written by an older version: retrain
