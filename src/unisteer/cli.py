@@ -17,6 +17,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "unisteer.eval.commands",  # eval
     "unisteer.adapt.commands",  # pretrain, adapt
     "unisteer.demo",  # demo
+    "unisteer.experiments.commands",  # experiment paper
 )
 
 

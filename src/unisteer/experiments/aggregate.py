@@ -145,7 +145,11 @@ def supervision_costs(run: RunResult) -> dict[str, float | None]:
     rounds = run.rounds
     has_inv = any(r.get("inversion/seconds_mean") is not None for r in rounds)
     inv = (
-        sum(r.get("inversion/seconds_mean", 0.0) * r["human/chunks"] for r in rounds if r.get("inversion/seconds_mean"))
+        sum(
+            r.get("inversion/seconds_mean", 0.0) * r["human/chunks"]
+            for r in rounds
+            if r.get("inversion/seconds_mean")
+        )
         if has_inv
         else None
     )
@@ -162,10 +166,22 @@ def supervision_costs(run: RunResult) -> dict[str, float | None]:
     }
 
 
+SUPERVISION_KEYS: tuple[str, ...] = (
+    "inversion_seconds",
+    "training_seconds",
+    "total_seconds",
+    "action_loss",
+    "action_loss_target",
+    "success",
+    "correction_trajectories",
+    "corrected_chunks",
+)
+
+
 def supervision_stats(runs: Sequence[RunResult]) -> dict[str, Stat]:
+    """:func:`supervision_costs` over seeds (every key of :data:`SUPERVISION_KEYS`)."""
     per_run = [supervision_costs(r) for r in runs]
-    keys = per_run[0].keys() if per_run else ()
-    return {k: stat(p[k] for p in per_run) for k in keys}
+    return {k: stat(p[k] for p in per_run) for k in SUPERVISION_KEYS}
 
 
 # ---------------------------------------------------------------------- Figure 3
@@ -179,7 +195,8 @@ def composition_per_round(runs: Sequence[RunResult]) -> dict[str, list[float]]:
     out: dict[str, list[float]] = {}
     for kind in COMPOSITION:
         out[kind] = [
-            float(np.mean([r.rounds[i][f"rollout/{kind}"] for r in runs if len(r.rounds) > i])) for i in range(n)
+            float(np.mean([r.rounds[i][f"rollout/{kind}"] for r in runs if len(r.rounds) > i]))
+            for i in range(n)
         ]
     return out
 

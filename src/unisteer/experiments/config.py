@@ -24,7 +24,12 @@ from unisteer.adapt.config import METHODS, SCHEDULES, AdaptConfig
 CONTROL_HZ = 30.0
 """Control rate of the paper's robot (and of our environments): env steps per second."""
 
-PAPER_MINUTES: dict[str, float] = {"pick_spoon": 45, "stack_blocks": 60, "insert_square": 60, "fold_towel": 100}
+PAPER_MINUTES: dict[str, float] = {
+    "pick_spoon": 45,
+    "stack_blocks": 60,
+    "insert_square": 60,
+    "fold_towel": 100,
+}
 """The paper's Table 1 training time per task (minutes of robot interaction)."""
 
 SHARED_FIELDS: frozenset[str] = frozenset(
@@ -64,9 +69,7 @@ def _check_fields(where: str, overrides: dict[str, Any], *, allow_shared: bool) 
         raise ValueError(f"{where}: unknown AdaptConfig fields {sorted(unknown)}")
     shared = set(overrides) & SHARED_FIELDS
     if shared and not allow_shared:
-        raise ValueError(
-            f"{where}: {sorted(shared)} must be the same for every method; set them in `common`"
-        )
+        raise ValueError(f"{where}: {sorted(shared)} must be the same for every method; set them in `common`")
 
 
 @dataclass
@@ -216,13 +219,17 @@ class ExperimentPreset:
             tasks += [t for t in groups[table] if t not in tasks]
         return tuple(tasks)
 
-    def adapt_config(self, task: str, method: str, seed: int, overrides: dict[str, Any] | None = None) -> AdaptConfig:
+    def adapt_config(
+        self, task: str, method: str, seed: int, overrides: dict[str, Any] | None = None
+    ) -> AdaptConfig:
         """The AdaptConfig of one run: defaults < common < method overrides < variant overrides."""
         data: dict[str, Any] = AdaptConfig().to_dict()
         data.update(self.common)
         data.update(self.method_overrides.get(method, {}))
         data.update(overrides or {})
-        data.update(task=task, method=method, seed=int(seed), total_env_steps=int(self.budget_env_steps[task]))
+        data.update(
+            task=task, method=method, seed=int(seed), total_env_steps=int(self.budget_env_steps[task])
+        )
         return AdaptConfig.from_dict(data)
 
     def budget_table(self) -> list[dict[str, Any]]:

@@ -97,7 +97,11 @@ def build_plan(preset: ExperimentPreset) -> Plan:
         rows += [(1, task, m, m, {}) for task in t1.tasks for m in methods]
     for table, ablation in ((2, preset.table2), (4, preset.table4)):
         if table in preset.tables:
-            rows += [(table, task, r, "unisteer", ov) for task in ablation.tasks for r, ov in ablation.variants.items()]
+            rows += [
+                (table, task, r, "unisteer", ov)
+                for task in ablation.tasks
+                for r, ov in ablation.variants.items()
+            ]
     per_cell: dict[int, list[RunSpec]] = {i: [] for i in range(len(rows))}
     for seed in preset.seeds:
         for i, (_, task, _, method, ov) in enumerate(rows):

@@ -4,13 +4,17 @@ Each run writes its own directory (see :mod:`unisteer.experiments.plan`). A run 
 ``summary.json`` exists is finished and skipped when resuming; a run directory without it was
 interrupted and continues from its checkpoint (``make_run(..., resume=True)``). Every executed run
 appends one line to ``out/runner.jsonl``: ``{"run_dir", "task", "label", "seed", "wall_seconds",
-"resumed", "finished_at"}`` (seconds of this process's work on it, not counting earlier pieces).
+"resumed", "finished_at", "status", "error"}`` (seconds of this process's work on it, not counting
+earlier pieces). A run that raises is recorded as failed (traceback in ``runner_error.txt``) and the
+others go on; the command then exits non-zero.
 """
 
 from __future__ import annotations
 
 import json
+import sys
 import time
+import traceback
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -25,6 +29,7 @@ from unisteer.adapt.config import AdaptConfig
 from unisteer.experiments.plan import Plan, RunSpec
 
 RUNNER_LOG = "runner.jsonl"
+ERROR_FILE = "runner_error.txt"
 
 
 @dataclass
@@ -33,8 +38,10 @@ class RunOutcome:
 
     run_dir: Path
     status: str
-    """``"done"`` (executed now), ``"skipped"`` (summary.json existed)."""
+    """``"done"`` (executed now), ``"skipped"`` (summary.json existed) or ``"failed"`` (raised; the
+    traceback is in ``run_dir/runner_error.txt`` and the run is retried by the next ``--resume``)."""
     wall_seconds: float = 0.0
+    error: str | None = None
 
 
 def is_finished(run_dir: Path) -> bool:
@@ -49,7 +56,11 @@ def _execute(config: dict[str, Any], run_dir: str, runs_dir: str, resume: bool, 
     torch.set_num_threads(1)
     start = time.perf_counter()
     run = make_run(
-        AdaptConfig.from_dict(config), Path(run_dir), runs_dir=Path(runs_dir), resume=resume, progress=progress
+        AdaptConfig.from_dict(config),
+        Path(run_dir),
+        runs_dir=Path(runs_dir),
+        resume=resume,
+        progress=progress,
     )
     try:
         run.run()
@@ -58,8 +69,9 @@ def _execute(config: dict[str, Any], run_dir: str, runs_dir: str, resume: bool, 
     return time.perf_counter() - start
 
 
-def _log(out: Path, spec: RunSpec, run_dir: Path, seconds: float, resumed: bool) -> None:
+def _log(out: Path, spec: RunSpec, run_dir: Path, seconds: float, resumed: bool, error: str | None) -> None:
     rec = {
+        "status": "failed" if error else "done",
         "run_dir": str(run_dir.relative_to(out)),
         "task": spec.task,
         "label": spec.label,
@@ -67,6 +79,7 @@ def _log(out: Path, spec: RunSpec, run_dir: Path, seconds: float, resumed: bool)
         "wall_seconds": seconds,
         "resumed": resumed,
         "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
+        "error": error,
     }
     with (out / RUNNER_LOG).open("a", encoding="utf-8") as f:
         f.write(json.dumps(rec) + "\n")
@@ -108,6 +121,22 @@ def execute_plan(
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+
+    def record(
+        spec: RunSpec, run_dir: Path, resumed: bool, seconds: float, exc: BaseException | None
+    ) -> None:
+        error = None
+        if exc is not None:
+            error = f"{type(exc).__name__}: {exc}"
+            run_dir.mkdir(parents=True, exist_ok=True)
+            tb = "".join(traceback.format_exception(exc))
+            (run_dir / ERROR_FILE).write_text(tb)
+            print(f"run {spec.task}/{spec.label}/seed{spec.seed} FAILED: {error}", file=sys.stderr)
+        else:
+            (run_dir / ERROR_FILE).unlink(missing_ok=True)
+        _log(out, spec, run_dir, seconds, resumed, error)
+        outcomes.append(RunOutcome(run_dir, "failed" if error else "done", seconds, error))
+
     (out / "preset.json").write_text(plan.preset.to_json())
     todo: list[tuple[RunSpec, Path, bool]] = []
     outcomes: list[RunOutcome] = []
@@ -115,7 +144,9 @@ def execute_plan(
         run_dir = spec.run_dir(out)
         exists = run_dir.exists() and any(run_dir.iterdir())
         if exists and not resume:
-            raise FileExistsError(f"{run_dir} exists; pass --resume to skip finished runs and continue the rest")
+            raise FileExistsError(
+                f"{run_dir} exists; pass --resume to skip finished runs and continue the rest"
+            )
         if is_finished(run_dir):
             outcomes.append(RunOutcome(run_dir, "skipped"))
         else:
@@ -123,19 +154,27 @@ def execute_plan(
     if not todo:
         return outcomes
     ensure_base_policies(plan, runs_dir, progress=progress)
-    bar = tqdm(total=len(plan.runs), initial=len(outcomes), desc="experiment runs", unit="run", disable=not progress)
+    bar = tqdm(
+        total=len(plan.runs), initial=len(outcomes), desc="experiment runs", unit="run", disable=not progress
+    )
     try:
         if jobs <= 1:
             for spec, run_dir, resumed in todo:
                 bar.set_postfix_str(f"{spec.task}/{spec.label}/seed{spec.seed}")
-                seconds = execute(spec.config.to_dict(), str(run_dir), str(runs_dir), resumed, progress)
-                _log(out, spec, run_dir, seconds, resumed)
-                outcomes.append(RunOutcome(run_dir, "done", seconds))
+                start = time.perf_counter()
+                try:
+                    seconds = execute(spec.config.to_dict(), str(run_dir), str(runs_dir), resumed, progress)
+                except Exception as exc:  # recorded, reported and retried on --resume; the rest go on
+                    record(spec, run_dir, resumed, time.perf_counter() - start, exc)
+                else:
+                    record(spec, run_dir, resumed, seconds, None)
                 bar.update(1)
         else:
             with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
                 futures = {
-                    pool.submit(execute, spec.config.to_dict(), str(run_dir), str(runs_dir), resumed, False): (
+                    pool.submit(
+                        execute, spec.config.to_dict(), str(run_dir), str(runs_dir), resumed, False
+                    ): (
                         spec,
                         run_dir,
                         resumed,
@@ -144,9 +183,10 @@ def execute_plan(
                 }
                 for fut in as_completed(futures):
                     spec, run_dir, resumed = futures[fut]
-                    seconds = fut.result()
-                    _log(out, spec, run_dir, seconds, resumed)
-                    outcomes.append(RunOutcome(run_dir, "done", seconds))
+                    try:
+                        record(spec, run_dir, resumed, fut.result(), None)
+                    except Exception as exc:  # as in the sequential branch
+                        record(spec, run_dir, resumed, 0.0, exc)
                     bar.set_postfix_str(f"{spec.task}/{spec.label}/seed{spec.seed}")
                     bar.update(1)
     finally:

@@ -1,0 +1,92 @@
+"""``unisteer experiment paper``: run a preset's adaptation runs, then write its tables and plots."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import time
+from pathlib import Path
+
+import torch
+
+
+def _ints(text: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from e
+
+
+def _command(args: argparse.Namespace) -> str:
+    parts = ["unisteer", "experiment", "paper", "--preset", args.preset]
+    if args.out is not None:
+        parts += ["--out", str(args.out)]
+    if args.results is not None:
+        parts += ["--results", str(args.results)]
+    for flag, value in (("--seeds", args.seeds), ("--tables", args.tables)):
+        if value is not None:
+            parts += [flag, ",".join(map(str, value))]
+    if args.budget is not None:
+        parts += ["--budget", str(args.budget)]
+    if args.jobs != 1:
+        parts += ["--jobs", str(args.jobs)]
+    parts += [f for f, on in (("--resume", args.resume), ("--only-report", args.only_report)) if on]
+    return shlex.join(parts)
+
+
+def run_paper(args: argparse.Namespace) -> int:
+    from unisteer.experiments.plan import build_plan
+    from unisteer.experiments.presets import get_preset
+    from unisteer.experiments.report import build_report
+    from unisteer.experiments.runner import execute_plan
+
+    torch.set_num_threads(1)
+    params = {}
+    if args.seeds is not None:
+        params["seeds"] = args.seeds
+    if args.tables is not None:
+        params["tables"] = args.tables
+    if args.budget is not None:
+        params["budget"] = args.budget
+    preset = get_preset(args.preset, **params)
+    plan = build_plan(preset)
+    out = args.out or Path(args.runs) / "experiments" / preset.name
+    results = args.results or out / "results"
+    start = time.perf_counter()
+    if not args.only_report:
+        outcomes = execute_plan(
+            plan, out, runs_dir=args.runs, resume=args.resume, jobs=args.jobs, progress=not args.no_progress
+        )
+        done = sum(o.status == "done" for o in outcomes)
+        took = time.perf_counter() - start
+        print(f"{done} runs executed, {len(outcomes) - done} skipped (finished), in {took:.0f} s")
+    summary = build_report(plan, out, results, command=_command(args))
+    print((results / "tables.md").read_text())
+    if "targets" in summary:
+        print(json.dumps(summary["targets"], indent=2))
+    failed = summary["runtime"]["failed"]
+    print(json.dumps({"results": str(results), "runs": str(out / "runs"), "failed_runs": len(failed)}))
+    return 1 if failed else 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from unisteer.experiments.presets import PRESETS
+
+    p = sub.add_parser("experiment", help="reproduce the paper's tables and figures")
+    psub = p.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
+    a = psub.add_parser("paper", help="Tables 1-4 and Figure 3 (adaptation runs, then the report)")
+    a.add_argument("--preset", choices=sorted(PRESETS), default="quick")
+    a.add_argument(
+        "--out", type=Path, default=None, help="experiment folder (default runs/experiments/<preset>)"
+    )
+    a.add_argument("--results", type=Path, default=None, help="results folder (default <out>/results)")
+    a.add_argument("--runs", type=Path, default=Path("runs"), help="cache of demos and base policies")
+    a.add_argument("--resume", action="store_true", help="skip finished runs, continue interrupted ones")
+    a.add_argument("--jobs", type=int, default=1, help="parallel runs (process pool; 1 = in-process)")
+    a.add_argument("--tables", type=_ints, default=None, help="tables to run and report, e.g. 1,3")
+    a.add_argument("--seeds", type=_ints, default=None, help="override the preset's seeds, e.g. 0,1,2")
+    a.add_argument("--budget", type=int, default=None, help="override the budget (env steps, every task)")
+    a.add_argument("--only-report", action="store_true", help="rebuild tables and plots from existing runs")
+    a.add_argument("--no-progress", action="store_true")
+    a.set_defaults(func=run_paper)

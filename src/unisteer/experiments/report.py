@@ -1,0 +1,309 @@
+"""The results folder of a reproduction, rebuilt from the run directories alone.
+
+Files (``results_dir``)::
+
+    tables.md                  every table, the budget mapping and the targets, with the command
+    table1.md ... table4.md    the same tables one per file
+    figure3a_composition.png   trajectory composition per round (UniSteer, DSRL, DAgger)
+    figure3b_success.png       average success over env steps and over wall-clock time
+    summary.json               {method: {task: {split: success}}} + seeds, budget, human effort,
+                               the other tables' numbers and the targets (see build_summary)
+    figure3.json, table3_inversion.json   the plotted / tabulated numbers
+    runs/<task>/<label>/seed<k>/{config,summary}.json, metrics.jsonl   raw copies of each run
+    runner.jsonl               wall seconds of every executed run (copied from the experiment folder)
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+from unisteer.experiments import tables as tb
+from unisteer.experiments.aggregate import (
+    RunResult,
+    Stat,
+    average_overall,
+    load_run,
+    pure_human_per_round,
+    success_stats,
+    supervision_stats,
+    training_time,
+)
+from unisteer.experiments.config import ExperimentPreset
+from unisteer.experiments.inversion_table import collect_corrections, inversion_table
+from unisteer.experiments.plan import Cell, Plan
+from unisteer.experiments.plots import plot_composition, plot_success_curves
+from unisteer.experiments.runner import RUNNER_LOG
+
+RAW_FILES = ("config.json", "summary.json", "metrics.jsonl")
+
+
+def _finished(cell: Cell, out: Path) -> list[RunResult]:
+    return [r for r in (load_run(s.run_dir(out)) for s in cell.runs) if r is not None]
+
+
+def _success_block(per_task: dict[str, list[RunResult]], *, which: str = "final") -> dict[str, Any]:
+    block: dict[str, Any] = {t: success_stats(runs, which=which) for t, runs in per_task.items()}
+    block["average"] = {"overall": average_overall(per_task, which=which)}
+    return block
+
+
+def table1_data(plan: Plan, out: Path) -> dict[str, Any]:
+    """Aggregated Table 1: ``success[method|"initial"][task|"average"][split] -> Stat``, training
+    time, pure-human trajectories per round, and the runs per method and task (for Figure 3)."""
+    cells = plan.cells_of(1)
+    tasks = list(dict.fromkeys(c.task for c in cells))
+    methods = list(dict.fromkeys(c.row for c in cells))
+    runs = {m: {t: [] for t in tasks} for m in methods}
+    for c in cells:
+        runs[c.row][c.task] = _finished(c, out)
+    success = {m: _success_block(runs[m]) for m in methods}
+    # The initial policy: every run's first evaluation (the same frozen policy and noise seed).
+    initial_runs = {t: [r for m in methods for r in runs[m][t]] for t in tasks}
+    success["initial"] = _success_block(initial_runs, which="initial")
+    budget = {b["task"]: b for b in plan.preset.budget_table()}
+    return {
+        "tasks": tasks,
+        "methods": methods,
+        "success": success,
+        "time": {m: {t: training_time(runs[m][t]) for t in tasks} for m in methods},
+        "pure_human_per_round": {
+            m: pure_human_per_round([r for t in tasks for r in runs[m][t]]) for m in methods
+        },
+        "budget": budget,
+        "runs": runs,
+    }
+
+
+def ablation_success(plan: Plan, out: Path, table: int) -> dict[str, Any]:
+    cells = plan.cells_of(table)
+    tasks = list(dict.fromkeys(c.task for c in cells))
+    rows = list(dict.fromkeys(c.row for c in cells))
+    per = {r: {t: [] for t in tasks} for r in rows}
+    for c in cells:
+        per[c.row][c.task] = _finished(c, out)
+    return {"tasks": tasks, "success": {r: _success_block(per[r]) for r in rows}, "runs": per}
+
+
+def table2_data(plan: Plan, out: Path) -> dict[str, dict[str, dict[str, Stat]]]:
+    data: dict[str, dict[str, dict[str, Stat]]] = {}
+    for c in plan.cells_of(2):
+        data.setdefault(c.task, {})[c.row] = supervision_stats(_finished(c, out))
+    return data
+
+
+def check_targets(t1: dict[str, Any], preset: ExperimentPreset) -> dict[str, Any]:
+    """The issue's headline targets, computed from Table 1's numbers (``met`` is None when the
+    runs needed are missing)."""
+    tg = preset.targets
+    s = t1["success"]
+
+    def avg(method: str) -> float | None:
+        return s[method]["average"]["overall"].mean if method in s else None
+
+    def php(method: str) -> float | None:
+        return t1["pure_human_per_round"][method].mean if method in t1["pure_human_per_round"] else None
+
+    def ood_mean(method: str) -> float | None:
+        if method not in s:
+            return None
+        vals = [s[method][t]["ood"].mean for t in t1["tasks"] if s[method][t]["ood"].n > 0]
+        return sum(vals) / len(vals) if vals and None not in vals else None
+
+    def diff(a: float | None, b: float | None) -> float | None:
+        return None if a is None or b is None else a - b
+
+    lo, hi = tg.initial_range
+    init = avg("initial")
+    checks = [
+        {
+            "name": "initial_in_range",
+            "description": f"initial policy average Overall in [{lo:.2f}, {hi:.2f}]",
+            "value": init,
+            "threshold": f"[{lo:.2f}, {hi:.2f}]",
+            "met": None if init is None else bool(lo <= init <= hi),
+        },
+        {
+            "name": "unisteer_overall",
+            "description": "UniSteer average Overall success",
+            "value": avg("unisteer"),
+            "threshold": f">= {tg.unisteer_overall:.2f}",
+            "met": None if avg("unisteer") is None else bool(avg("unisteer") >= tg.unisteer_overall),
+        },
+    ]
+    for base in ("dsrl", "dagger"):
+        d = diff(avg("unisteer"), avg(base))
+        checks.append(
+            {
+                "name": f"unisteer_minus_{base}",
+                "description": f"UniSteer minus {tb.METHOD_NAMES[base]} (average Overall)",
+                "value": d,
+                "threshold": f">= {tg.margin_over_baselines:.2f}",
+                "met": None if d is None else bool(d >= tg.margin_over_baselines),
+            }
+        )
+    u_php, d_php = php("unisteer"), php("dagger")
+    checks.append(
+        {
+            "name": "pure_human_per_round",
+            "description": "UniSteer pure-human trajectories per round"
+            + ("" if d_php is None else f" (DAgger: {d_php:.2f})"),
+            "value": u_php,
+            "threshold": f"<= {tg.pure_human_per_round:g}",
+            "met": None if u_php is None else bool(u_php <= tg.pure_human_per_round),
+        }
+    )
+    d = diff(ood_mean("unisteer"), ood_mean("dsrl"))
+    checks.append(
+        {
+            "name": "ood_above_dsrl",
+            "description": "UniSteer minus DSRL, mean OOD over the position-based tasks",
+            "value": d,
+            "threshold": f">= {tg.ood_margin:.2f}",
+            "met": None if d is None else bool(d >= tg.ood_margin),
+        }
+    )
+    met = [c["met"] for c in checks]
+    return {"checks": checks, "all_met": None if None in met else all(met)}
+
+
+def _stat_tree(x: Any) -> Any:
+    if isinstance(x, Stat):
+        return x.to_dict()
+    if isinstance(x, dict):
+        return {k: _stat_tree(v) for k, v in x.items()}
+    return x
+
+
+def build_summary(t1: dict[str, Any], preset: ExperimentPreset, extra: dict[str, Any]) -> dict[str, Any]:
+    """``{method: {task: {split: success_fraction}}}`` (task ``average`` = mean of task Overall,
+    fold_towel's ID / OOD null), listed in ``methods``; ``spread`` holds the std over seeds in the
+    same shape; plus seeds, budget, pure-human trajectories per round, targets and ``extra``."""
+    keys = ["initial", *t1["methods"]]
+    out: dict[str, Any] = {"methods": keys}
+    spread: dict[str, Any] = {}
+    for m in keys:
+        out[m] = {t: {k: v.mean for k, v in splits.items()} for t, splits in t1["success"][m].items()}
+        spread[m] = {t: {k: v.std for k, v in splits.items()} for t, splits in t1["success"][m].items()}
+    out["spread"] = spread
+    out["seeds"] = list(preset.seeds)
+    out["seeds_finished"] = {m: {t: len(t1["runs"][m][t]) for t in t1["tasks"]} for m in t1["methods"]}
+    out["budget"] = {"env_steps": dict(preset.budget_env_steps), "per_task": preset.budget_table()}
+    out["pure_human_per_round"] = {m: v.mean for m, v in t1["pure_human_per_round"].items()}
+    out["targets"] = check_targets(t1, preset)
+    out.update(extra)
+    return out
+
+
+def _copy_raw(plan: Plan, out: Path, results: Path) -> None:
+    for spec in plan.runs:
+        src = spec.run_dir(out)
+        if not (src / "summary.json").exists():
+            continue
+        dst = results / "runs" / spec.task / spec.label / f"seed{spec.seed}"
+        dst.mkdir(parents=True, exist_ok=True)
+        for name in RAW_FILES:
+            shutil.copy2(src / name, dst / name)
+    if (out / RUNNER_LOG).exists():
+        shutil.copy2(out / RUNNER_LOG, results / RUNNER_LOG)
+
+
+def runtime(out: Path) -> dict[str, Any]:
+    """Wall seconds of the executed runs (``runner.jsonl``; resumed pieces add up) and the runs
+    whose latest attempt failed and that have not finished since (``failed: {run_dir: error}``)."""
+    path = out / RUNNER_LOG
+    recs = [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
+    latest = {r["run_dir"]: r for r in recs}
+    failed = {
+        d: r.get("error")
+        for d, r in latest.items()
+        if r.get("status") == "failed" and not (out / d / "summary.json").exists()
+    }
+    return {
+        "runs_executed": len(recs),
+        "wall_seconds_total": sum(r["wall_seconds"] for r in recs),
+        "failed": failed,
+    }
+
+
+def build_report(plan: Plan, out: Path, results: Path, *, command: str = "") -> dict[str, Any]:
+    """Write the results folder (module docstring) for the runs under ``out``; returns summary.json."""
+    out, results = Path(out), Path(results)
+    results.mkdir(parents=True, exist_ok=True)
+    preset = plan.preset
+    n = len(preset.seeds)
+    sections = [f"# Paper reproduction: preset `{preset.name}`", ""]
+    if command:
+        sections += ["Command:", "", "```", command, "```", ""]
+    sections += [
+        "## Interaction budget (the same for every method)",
+        "",
+        tb.budget_table(preset.budget_table()),
+        "",
+    ]
+    extra: dict[str, Any] = {"preset": preset.name, "command": command, "runtime": runtime(out)}
+    files: dict[int, str] = {}
+    t1 = table1_data(plan, out) if (1 in preset.tables or 3 in preset.tables) else None
+    if 1 in preset.tables and t1 is not None:
+        files[1] = tb.table1(t1, n)
+        fig_a = plot_composition(
+            {m: [r for runs in t1["runs"][m].values() for r in runs] for m in t1["methods"]},
+            results / "figure3a_composition.png",
+        )
+        fig_b = plot_success_curves(t1["runs"], results / "figure3b_success.png")
+        (results / "figure3.json").write_text(json.dumps({"composition": fig_a, "success": fig_b}))
+    if 2 in preset.tables:
+        t2 = table2_data(plan, out)
+        files[2] = tb.table2(t2, n)
+        extra["table2"] = _stat_tree(t2)
+    if 3 in preset.tables and t1 is not None and "unisteer" in t1["runs"]:
+        dirs = [r.run_dir for runs in t1["runs"]["unisteer"].values() for r in runs]
+        rows = inversion_table(collect_corrections(dirs), preset.table3)
+        (results / "table3_inversion.json").write_text(json.dumps(rows, indent=2))
+        files[3] = tb.table3(rows)
+        extra["table3"] = rows
+    if 4 in preset.tables:
+        t4 = ablation_success(plan, out, 4)
+        files[4] = tb.table4(t4, n)
+        extra["table4"] = _stat_tree(t4["success"])
+    titles = {
+        1: "Table 1: success after adaptation (%, mean ± std over seeds; (+d) vs the initial policy)",
+        2: "Table 2: action-to-noise supervision strategies (UniSteer)",
+        3: "Table 3: inversion of all collected corrections (normalised action units)",
+        4: "Table 4: training schedules (UniSteer, success %)",
+    }
+    for i, body in sorted(files.items()):
+        (results / f"table{i}.md").write_text(f"## {titles[i]}\n\n{body}\n")
+        sections += [f"## {titles[i]}", "", body, ""]
+        if i == 1:
+            sections += [
+                "![Figure 3a](figure3a_composition.png)",
+                "",
+                "![Figure 3b](figure3b_success.png)",
+                "",
+            ]
+    summary = None
+    if t1 is not None:
+        summary = build_summary(t1, preset, extra)
+        sections += [
+            "## Targets (computed from the runs above)",
+            "",
+            tb.targets_table(summary["targets"]),
+            "",
+        ]
+    else:
+        summary = extra
+    rt = extra["runtime"]
+    if rt["failed"]:
+        sections += ["## Failed runs (not in the tables above; retried by `--resume`)", ""]
+        sections += [f"- `{d}`: {err}" for d, err in sorted(rt["failed"].items())] + [""]
+    sections += [
+        f"Runs executed: {rt['runs_executed']}, total run wall time {rt['wall_seconds_total'] / 60:.1f} min.",
+        "",
+    ]
+    (results / "tables.md").write_text("\n".join(sections))
+    (results / "summary.json").write_text(json.dumps(summary, indent=2))
+    _copy_raw(plan, out, results)
+    return summary

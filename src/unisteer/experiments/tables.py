@@ -1,0 +1,183 @@
+"""Markdown rendering of the aggregated tables (numbers come from :mod:`.aggregate`).
+
+Success cells read ``mean ± std`` in percent over seeds, ``(+d)`` the change against the initial
+policy on the same split; ``[k/n seeds]`` flags a cell with fewer finished seeds than the preset
+asks for; ``–`` a split the task does not report (fold_towel's ID / OOD) or no finished run.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from unisteer.experiments.aggregate import Stat
+from unisteer.experiments.plots import METHOD_NAMES
+
+SPLIT_NAMES = {"id": "ID", "ood": "OOD", "overall": "Overall"}
+
+
+def _seeds(s: Stat, expected: int) -> str:
+    return f" [{s.n}/{expected} seeds]" if s.n < expected else ""
+
+
+def pct(s: Stat, expected: int, ref: Stat | None = None) -> str:
+    """``87.5 ± 5.0 (+62.5)`` in percent."""
+    if s.mean is None:
+        return "–"
+    text = f"{100 * s.mean:.1f}" + ("" if s.std is None else f" ± {100 * s.std:.1f}")
+    if ref is not None and ref.mean is not None:
+        text += f" ({100 * (s.mean - ref.mean):+.1f})"
+    return text + _seeds(s, expected)
+
+
+def num(s: Stat, expected: int, fmt: str = ".2f") -> str:
+    """A non-percent quantity as ``mean ± std``; ``N/A`` when no run had it."""
+    if s.mean is None:
+        return "N/A"
+    return f"{s.mean:{fmt}}" + ("" if s.std is None else f" ± {s.std:{fmt}}") + _seeds(s, expected)
+
+
+def _splits(success: dict[str, dict[str, Stat]], task: str) -> list[str]:
+    """The splits a task reports (fold_towel: Overall only)."""
+    cells = next(iter(success.values()))[task]
+    return [s for s in ("id", "ood", "overall") if cells[s].n > 0] or ["overall"]
+
+
+def table1(data: dict[str, Any], expected: int) -> str:
+    """Table 1: success after adaptation, with the average row, then the training time."""
+    cols = ["initial", *data["methods"]]
+    success = data["success"]
+    head = (
+        "| Task | Budget (env steps / robot min) | Split | "
+        + " | ".join(METHOD_NAMES.get(c, c) for c in cols)
+        + " |"
+    )
+    lines = [head, "|" + "---|" * 3 + "---:|" * len(cols)]
+    for task in data["tasks"]:
+        budget = data["budget"][task]
+        for i, split in enumerate(_splits(success, task)):
+            first = i == 0
+            cells = [
+                pct(
+                    success[c][task][split],
+                    expected,
+                    None if c == "initial" else success["initial"][task][split],
+                )
+                for c in cols
+            ]
+            lead = f"{task} | {budget['env_steps']} / {budget['robot_minutes']:.2f}" if first else " | "
+            lines.append(f"| {lead} | {SPLIT_NAMES[split]} | " + " | ".join(cells) + " |")
+    avg = [
+        pct(
+            success[c]["average"]["overall"],
+            expected,
+            None if c == "initial" else success["initial"]["average"]["overall"],
+        )
+        for c in cols
+    ]
+    lines.append("| **Average** | | Overall | " + " | ".join(avg) + " |")
+    lines += ["", "Training time (wall seconds without evaluation; robot minutes = env steps / 30 / 60):", ""]
+    lines.append(
+        "| Task | "
+        + " | ".join(
+            f"{METHOD_NAMES.get(m, m)} s | {METHOD_NAMES.get(m, m)} robot min" for m in data["methods"]
+        )
+        + " |"
+    )
+    lines.append("|---|" + "---:|" * (2 * len(data["methods"])))
+    for task in data["tasks"]:
+        cells = []
+        for m in data["methods"]:
+            t = data["time"][m][task]
+            cells += [num(t["train_seconds"], expected, ".1f"), num(t["robot_minutes"], expected, ".2f")]
+        lines.append(f"| {task} | " + " | ".join(cells) + " |")
+    lines += ["", "Pure-human trajectories per round (mean over tasks and seeds):", ""]
+    lines.append("| " + " | ".join(METHOD_NAMES.get(m, m) for m in data["methods"]) + " |")
+    lines.append("|" + "---:|" * len(data["methods"]))
+    lines.append(
+        "| " + " | ".join(num(data["pure_human_per_round"][m], expected) for m in data["methods"]) + " |"
+    )
+    return "\n".join(lines)
+
+
+TABLE2_ROWS = {
+    "fixed_point": "Fixed-point inversion (ours)",
+    "optimize": "Optimisation-based inversion",
+    "direct": "Direct action supervision",
+    "anderson": "Anderson-accelerated inversion",
+}
+
+
+def table2(data: dict[str, dict[str, dict[str, Stat]]], expected: int) -> str:
+    """Table 2: supervision strategies (times in seconds, losses in normalised action units²)."""
+    lines = [
+        "| Task | Method | Inv. time (s) | Train time (s) | Act. loss (exact inverse) | "
+        "Act. loss (SFT target) | Total time (s) | Success (%) | Corr. traj. | Corr. chunks |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for task, rows in data.items():
+        for row, s in rows.items():
+            lines.append(
+                f"| {task} | {TABLE2_ROWS.get(row, row)} | {num(s['inversion_seconds'], expected)} | "
+                f"{num(s['training_seconds'], expected, '.1f')} | "
+                f"{num(s['action_loss'], expected, '.2e')} | "
+                f"{num(s['action_loss_target'], expected, '.2e')} | "
+                f"{num(s['total_seconds'], expected, '.1f')} | "
+                f"{pct(s['success'], expected)} | {num(s['correction_trajectories'], expected, '.1f')} | "
+                f"{num(s['corrected_chunks'], expected, '.1f')} |"
+            )
+    return "\n".join(lines)
+
+
+def table3(rows: list[dict[str, Any]]) -> str:
+    """Table 3: inversion of all collected corrections per solver and M."""
+    lines = [
+        "| Solver | M | Samples | Time / sample (s) | Mean act. loss | Median act. loss | P90 act. loss | "
+        "NFE / sample | Converged |",
+        "|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        name = "fixed point" if r["solver"] == "fixed_point" else "Anderson (ours)"
+        lines.append(
+            f"| {name} | {r['M']} | {r['samples']} | {r['seconds_per_sample']:.4f} | {r['loss_mean']:.3e} | "
+            f"{r['loss_median']:.3e} | {r['loss_p90']:.3e} | {r['nfe_mean']:.0f} | "
+            f"{100 * r['converged_fraction']:.1f}% |"
+        )
+    return "\n".join(lines)
+
+
+def table4(data: dict[str, Any], expected: int) -> str:
+    """Table 4: training schedules (success %, average row over the tasks' Overall)."""
+    rows = list(data["success"])
+    lines = ["| Task | Split | " + " | ".join(rows) + " |", "|---|---|" + "---:|" * len(rows)]
+    for task in data["tasks"]:
+        for split in _splits(data["success"], task):
+            cells = [pct(data["success"][r][task][split], expected) for r in rows]
+            lines.append(f"| {task} | {SPLIT_NAMES[split]} | " + " | ".join(cells) + " |")
+    lines.append(
+        "| **Average** | Overall | "
+        + " | ".join(pct(data["success"][r]["average"]["overall"], expected) for r in rows)
+        + " |"
+    )
+    return "\n".join(lines)
+
+
+def budget_table(rows: list[dict[str, Any]]) -> str:
+    lines = [
+        "| Task | Budget (env steps) | Robot minutes | Paper (min) | Paper (env steps) | Fraction of paper |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r['task']} | {r['env_steps']} | {r['robot_minutes']:.2f} | {r['paper_minutes']:g} | "
+            f"{r['paper_env_steps']} | {100 * r['fraction_of_paper']:.2f}% |"
+        )
+    return "\n".join(lines)
+
+
+def targets_table(targets: dict[str, Any]) -> str:
+    lines = ["| Target | Measured | Threshold | Met |", "|---|---:|---:|---|"]
+    for t in targets["checks"]:
+        met = {True: "**yes**", False: "**no**", None: "not measured"}[t["met"]]
+        value = "–" if t["value"] is None else f"{t['value']:.3f}"
+        lines.append(f"| {t['description']} | {value} | {t['threshold']} | {met} |")
+    return "\n".join(lines)
