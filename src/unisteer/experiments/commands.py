@@ -18,6 +18,10 @@ def _ints(text: str) -> tuple[int, ...]:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from e
 
 
+def _names(text: str) -> tuple[str, ...]:
+    return tuple(x.strip() for x in text.split(",") if x.strip())
+
+
 def _command(args: argparse.Namespace) -> str:
     parts = ["unisteer", "experiment", "paper", "--preset", args.preset]
     if args.out is not None:
@@ -27,6 +31,9 @@ def _command(args: argparse.Namespace) -> str:
     for flag, value in (("--seeds", args.seeds), ("--tables", args.tables)):
         if value is not None:
             parts += [flag, ",".join(map(str, value))]
+    for flag, value in (("--tasks", args.tasks), ("--methods", args.methods)):
+        if value is not None:
+            parts += [flag, ",".join(value)]
     if args.budget is not None:
         parts += ["--budget", str(args.budget)]
     if args.jobs != 1:
@@ -49,6 +56,10 @@ def run_paper(args: argparse.Namespace) -> int:
         params["tables"] = args.tables
     if args.budget is not None:
         params["budget"] = args.budget
+    if args.tasks is not None:
+        params["tasks"] = args.tasks
+    if args.methods is not None:
+        params["methods"] = args.methods
     preset = get_preset(args.preset, **params)
     plan = build_plan(preset)
     out = args.out or Path(args.runs) / "experiments" / preset.name
@@ -86,6 +97,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--jobs", type=int, default=1, help="parallel runs (process pool; 1 = in-process)")
     a.add_argument("--tables", type=_ints, default=None, help="tables to run and report, e.g. 1,3")
     a.add_argument("--seeds", type=_ints, default=None, help="override the preset's seeds, e.g. 0,1,2")
+    a.add_argument("--tasks", type=_names, default=None, help="override the preset's tasks, e.g. pick_spoon")
+    a.add_argument(
+        "--methods", type=_names, default=None, help="override Table 1's methods, e.g. unisteer,dsrl"
+    )
     a.add_argument("--budget", type=int, default=None, help="override the budget (env steps, every task)")
     a.add_argument("--only-report", action="store_true", help="rebuild tables and plots from existing runs")
     a.add_argument("--no-progress", action="store_true")

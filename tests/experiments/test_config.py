@@ -1,0 +1,87 @@
+"""Presets, fairness rules and the expansion into runs."""
+
+from __future__ import annotations
+
+import pytest
+
+from unisteer.experiments.config import ExperimentPreset, paper_env_steps
+from unisteer.experiments.plan import build_plan
+from unisteer.experiments.presets import PRESETS, get_preset
+
+
+def test_bad_preset_name_raises_with_the_known_names():
+    with pytest.raises(ValueError, match=r"unknown experiment preset 'paper'.*full.*quick"):
+        get_preset("paper")
+
+
+def test_cli_rejects_a_bad_preset_name(capsys):
+    from unisteer.cli import main
+
+    with pytest.raises(SystemExit):
+        main(["experiment", "paper", "--preset", "nope"])
+    assert "invalid choice: 'nope'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_presets_are_fair_and_have_three_seeds(name):
+    preset = get_preset(name)
+    assert len(preset.seeds) >= 3
+    plan = build_plan(preset)
+    for task in preset.all_tasks():
+        cfgs = [r.config for r in plan.runs if r.task == task]
+        # Every run on a task shares the budget, the rounds, the noise bound and the SAC settings.
+        for key in (
+            "total_env_steps",
+            "episodes_per_round",
+            "noise_bound",
+            "sac_preset",
+            "utd_ratio",
+            "shift",
+        ):
+            assert len({getattr(c, key) for c in cfgs}) == 1, (task, key)
+        assert cfgs[0].total_env_steps == preset.budget_env_steps[task] < paper_env_steps(task)
+
+
+def test_budget_maps_to_paper_minutes():
+    assert paper_env_steps("pick_spoon") == 81_000  # 45 min at 30 Hz
+    assert paper_env_steps("fold_towel") == 180_000
+    rows = {r["task"]: r for r in get_preset("full").budget_table()}
+    assert rows["pick_spoon"]["env_steps"] == 3000
+    assert rows["pick_spoon"]["robot_minutes"] == pytest.approx(3000 / 30 / 60)
+    assert rows["insert_square"]["fraction_of_paper"] == pytest.approx(4000 / 108_000)
+
+
+def test_a_method_cannot_get_its_own_shared_setting():
+    with pytest.raises(ValueError, match="same for every method"):
+        ExperimentPreset(
+            name="x",
+            budget_env_steps={"pick_spoon": 100},
+            method_overrides={"dsrl": {"noise_bound": 3.0}},
+            tables=(1,),
+            table1=get_preset("quick").table1.__class__(tasks=("pick_spoon",)),
+        )
+    with pytest.raises(ValueError, match="unknown AdaptConfig fields"):
+        get_preset("quick", common={"noise_bund": 2.0})
+    with pytest.raises(ValueError, match="no budget"):
+        ExperimentPreset(name="x", budget_env_steps={})
+
+
+def test_identical_configurations_share_one_run():
+    plan = build_plan(get_preset("quick"))
+    labels = {(r.task, r.label) for r in plan.runs}
+    assert ("pick_spoon", "unisteer+supervision=optimize") in labels
+    assert ("pick_spoon", "unisteer+schedule=rl_only") in labels
+    # Table 2's fixed-point row and Table 4's sft_then_rl row are Table 1's UniSteer runs.
+    cells = {(c.table, c.task, c.row): c for c in plan.cells}
+    t1 = cells[(1, "pick_spoon", "unisteer")].runs
+    assert cells[(2, "pick_spoon", "fixed_point")].runs == t1
+    assert cells[(4, "pick_spoon", "sft_then_rl")].runs == t1
+    # 2 tasks x (3 methods + 2 supervision + 3 schedule variants) x 3 seeds.
+    assert len(plan.runs) == 2 * 8 * 3
+    assert len({r.run_dir("out") for r in plan.runs}) == len(plan.runs)
+
+
+def test_selecting_tables_selects_runs():
+    plan = build_plan(get_preset("quick", tables=(3,)))
+    assert {r.method for r in plan.runs} == {"unisteer"}  # Table 3 inverts UniSteer's corrections
+    assert {c.table for c in plan.cells} == {1}

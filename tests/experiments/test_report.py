@@ -1,0 +1,197 @@
+"""Aggregation and report on fabricated run directories: exact means, spreads and targets."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from unisteer.experiments.aggregate import load_run, stat, step_interp, supervision_costs
+from unisteer.experiments.config import AblationConfig, ExperimentPreset, Table1Config
+from unisteer.experiments.plan import build_plan
+from unisteer.experiments.report import build_report
+
+# final (id, ood, overall) per seed; fold_towel reports Overall only.
+FINAL = {
+    ("unisteer", "pick_spoon"): [(0.4375, 1.0, 0.55), (0.625, 1.0, 0.7), (1.0, 0.5, 0.9)],
+    ("unisteer", "fold_towel"): [(None, None, 0.2), (None, None, 0.4), (None, None, 0.6)],
+    ("dsrl", "pick_spoon"): [(0.375, 0.0, 0.3), (0.375, 0.0, 0.3), (0.625, 0.5, 0.6)],
+    ("dsrl", "fold_towel"): [(None, None, 0.1)] * 3,
+}
+INITIAL = {"pick_spoon": (0.25, 0.0, 0.2), "fold_towel": (None, None, 0.1)}
+
+
+def _eval(split_values, env_steps, train_seconds, policy):
+    i, o, a = split_values
+    return {
+        "kind": "eval",
+        "eval/id": i,
+        "eval/ood": o,
+        "eval/overall": a,
+        "eval/policy": policy,
+        "env_steps": env_steps,
+        "train_seconds": train_seconds,
+        "wall_seconds": train_seconds + 10,
+    }
+
+
+def _round(n, model_only, mixed, pure, inv=None):
+    rec = {
+        "kind": "round",
+        "round": n,
+        "rollout/model_only": model_only,
+        "rollout/mixed": mixed,
+        "rollout/pure_human": pure,
+        "human/chunks": 0 if inv is None else inv[1],
+    }
+    if inv is not None:
+        rec.update(
+            {
+                "inversion/seconds_mean": inv[0],
+                "inversion/recon_mse_mean": inv[2],
+                "inversion/handled_recon_mse_mean": inv[3],
+            }
+        )
+    return rec
+
+
+def fake_run(run_dir: Path, cfg: dict, evals: list[dict], rounds: list[dict]) -> None:
+    run_dir.mkdir(parents=True)
+    (run_dir / "config.json").write_text(json.dumps(cfg))
+    (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in [*evals, *rounds]))
+    pure = float(np.mean([r["rollout/pure_human"] for r in rounds]))
+    summary = {
+        "config": cfg,
+        "initial": evals[0],
+        "final": evals[-1],
+        "pure_human_per_round": pure,
+        "env_steps": evals[-1]["env_steps"],
+        "policy_dir": None,
+        "correction_rows": 0,
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary))
+
+
+@pytest.fixture
+def fabricated(tmp_path):
+    preset = ExperimentPreset(
+        name="fab",
+        seeds=(0, 1, 2),
+        budget_env_steps={"pick_spoon": 300, "fold_towel": 300},
+        table1=Table1Config(tasks=("pick_spoon", "fold_towel"), methods=("unisteer", "dsrl")),
+        table2=AblationConfig(
+            tasks=("pick_spoon",), variants={"fixed_point": {}, "direct": {"supervision": "direct"}}
+        ),
+        tables=(1, 2),
+    )
+    plan = build_plan(preset)
+    out = tmp_path / "exp"
+    for spec in plan.runs:
+        key = (spec.method, spec.task) if "direct" not in spec.label else ("unisteer", spec.task)
+        human = spec.method == "unisteer"
+        evals = [
+            _eval(INITIAL[spec.task], 0, 0.0, "base"),
+            _eval((None, None, 0.5) if spec.task == "fold_towel" else (0.5, 0.5, 0.5), 150, 40.0, "adapted"),
+            _eval(FINAL[key][spec.seed], 310 + spec.seed, 100.0, "adapted"),
+        ]
+        inv = "direct" not in spec.label
+        rounds = [
+            _round(
+                1,
+                1 if human else 4,
+                2 if human else 0,
+                1 if human else 0,
+                (0.1, 10, 1e-6, 1e-3) if human and inv else None,
+            ),
+            _round(
+                2, 3 if human else 4, 0, 1 if human else 0, (0.2, 30, 3e-6, 2e-3) if human and inv else None
+            ),
+        ]
+        if human and not inv:
+            for r in rounds:
+                r["human/chunks"] = 20
+        fake_run(spec.run_dir(out), spec.config.to_dict(), evals, rounds)
+    return plan, out
+
+
+def test_stat_is_mean_and_sample_std():
+    s = stat([0.5, 0.7, 0.9, None])
+    assert s.n == 3 and s.mean == pytest.approx(0.7) and s.std == pytest.approx(0.2)
+    assert stat([0.3]).std is None and stat([]).mean is None
+    with pytest.raises(ValueError, match="non-finite"):
+        stat([0.1, float("nan")])
+
+
+def test_step_interp_holds_the_latest_evaluation():
+    x, y = np.array([0.0, 100.0, 300.0]), np.array([0.1, 0.5, 0.9])
+    np.testing.assert_allclose(
+        step_interp(x, y, np.array([0, 50, 100, 299, 1000])), [0.1, 0.1, 0.5, 0.5, 0.9]
+    )
+
+
+def test_report_numbers_are_exact(fabricated, tmp_path):
+    plan, out = fabricated
+    results = tmp_path / "results"
+    summary = build_report(plan, out, results, command="unisteer experiment paper --preset fab")
+    u, d, init = summary["unisteer"], summary["dsrl"], summary["initial"]
+    assert summary["methods"] == ["initial", "unisteer", "dsrl"]
+    assert u["pick_spoon"]["overall"] == pytest.approx(0.7 + 0.05 / 3)  # (0.55 + 0.7 + 0.9) / 3
+    assert u["pick_spoon"]["ood"] == pytest.approx(2.5 / 3)
+    assert u["fold_towel"] == {"id": None, "ood": None, "overall": pytest.approx(0.4)}
+    assert summary["spread"]["unisteer"]["fold_towel"]["overall"] == pytest.approx(0.2)
+    assert d["pick_spoon"]["overall"] == pytest.approx(0.4)
+    assert summary["spread"]["dsrl"]["pick_spoon"]["overall"] == pytest.approx(np.sqrt(0.03))
+    # Average row: mean of the task Overall means; spread over seeds of each seed's task mean.
+    avg = (0.7 + 0.05 / 3 + 0.4) / 2
+    assert u["average"]["overall"] == pytest.approx(avg)
+    seed_avgs = [(0.55 + 0.2) / 2, (0.7 + 0.4) / 2, (0.9 + 0.6) / 2]
+    assert summary["spread"]["unisteer"]["average"]["overall"] == pytest.approx(np.std(seed_avgs, ddof=1))
+    assert init["average"]["overall"] == pytest.approx(0.15) and init["pick_spoon"]["id"] == 0.25
+    assert summary["pure_human_per_round"] == {"unisteer": 1.0, "dsrl": 0.0}
+    assert summary["seeds"] == [0, 1, 2] and summary["budget"]["env_steps"] == {
+        "pick_spoon": 300,
+        "fold_towel": 300,
+    }
+    # Targets, computed from those numbers.
+    checks = {c["name"]: c for c in summary["targets"]["checks"]}
+    assert checks["unisteer_overall"]["met"] is False and checks["unisteer_overall"][
+        "value"
+    ] == pytest.approx(avg)
+    assert (
+        checks["unisteer_minus_dsrl"]["value"] == pytest.approx(avg - 0.25)
+        and checks["unisteer_minus_dsrl"]["met"]
+    )
+    assert checks["unisteer_minus_dagger"]["met"] is None  # DAgger not run
+    assert checks["pure_human_per_round"]["met"] is True
+    assert checks["ood_above_dsrl"]["value"] == pytest.approx(2.5 / 3 - 0.5 / 3)
+    assert checks["initial_in_range"]["met"] is True and summary["targets"]["all_met"] is None
+    # Table 2 from the rounds: inversion time = sum of mean * corrected chunks.
+    t2 = summary["table2"]["pick_spoon"]
+    assert t2["fixed_point"]["inversion_seconds"]["mean"] == pytest.approx(0.1 * 10 + 0.2 * 30)
+    assert t2["fixed_point"]["training_seconds"]["mean"] == pytest.approx(100.0 - 7.0)
+    assert t2["fixed_point"]["action_loss"]["mean"] == pytest.approx((1e-6 * 10 + 3e-6 * 30) / 40)
+    assert t2["direct"]["inversion_seconds"]["mean"] is None and t2["direct"]["action_loss"]["n"] == 0
+    assert t2["direct"]["total_seconds"]["mean"] == 100.0
+    # Files.
+    for name in ("tables.md", "table1.md", "table2.md", "figure3a_composition.png", "figure3b_success.png"):
+        assert (results / name).stat().st_size > 0, name
+    assert (results / "figure3a_composition.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    md = (results / "table1.md").read_text()
+    assert "71.7 ± 17.6 (+51.7)" in md  # pick_spoon UniSteer Overall
+    assert "| Direct action supervision | N/A |" in (results / "table2.md").read_text()
+    fig = json.loads((results / "figure3.json").read_text())
+    assert fig["composition"]["unisteer"] == {
+        "model_only": [1.0, 3.0],
+        "mixed": [2.0, 0.0],
+        "pure_human": [1.0, 1.0],
+    }
+    assert len(list((results / "runs").rglob("metrics.jsonl"))) == len(plan.runs)
+
+
+def test_supervision_costs_without_inversion(fabricated):
+    plan, out = fabricated
+    spec = next(r for r in plan.runs if "direct" in r.label)
+    costs = supervision_costs(load_run(spec.run_dir(out)))
+    assert costs["inversion_seconds"] is None and costs["corrected_chunks"] == 40
