@@ -41,6 +41,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from unisteer.adapt.config import AdaptConfig  # noqa: E402
 from unisteer.adapt.pretrain import PretrainSpec, pretrain  # noqa: E402
 from unisteer.adapt.steered import SteeredAgent, SteeredPolicy  # noqa: E402
 from unisteer.envs import ID, OOD, TASKS, task_class  # noqa: E402
@@ -73,7 +74,8 @@ def calibrate_task(task: str, scales: list[float], seeds: list[int], args: argpa
     for s in seeds:
         t0 = time.perf_counter()
         path = pretrain(
-            PretrainSpec(task, n_demos=args.n_demos, preset=args.preset, seed=s),
+            PretrainSpec(task, n_demos=args.n_demos, preset=args.preset, seed=s, demo_noise=args.demo_noise,
+                         demo_speed_jitter=args.demo_speed_jitter),
             runs_dir=Path(args.runs_dir),
             progress=False,
         )
@@ -214,6 +216,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2], help="pretraining seeds")
     p.add_argument("--n-demos", type=int, default=30)
     p.add_argument("--preset", default="cpu")
+    p.add_argument("--demo-noise", type=float, default=AdaptConfig.demo_noise, help="demonstrator noise (m)")
+    p.add_argument("--demo-speed-jitter", type=float, default=AdaptConfig.demo_speed_jitter)
     p.add_argument("--noise-seed", type=int, default=0, help="seed of the N(0, I) noise generator")
     p.add_argument("--ood-extra", type=int, default=20, help="extra random OOD placements (base policy)")
     p.add_argument("--expert-extra", type=int, default=10, help="extra random placements per split (expert)")

@@ -4,7 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from unisteer.adapt.pretrain import PretrainSpec, pretrain
+from unisteer.adapt.config import AdaptConfig
+from unisteer.adapt.pretrain import pretrain
 from unisteer.policies import FlowMatchingPolicy
 
 
@@ -15,9 +16,7 @@ def runs_dir(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def base_policy_dir(runs_dir) -> Path:
-    return pretrain(
-        PretrainSpec("pick_spoon", n_demos=30, preset="cpu", seed=0), runs_dir=runs_dir, progress=False
-    )
+    return pretrain(AdaptConfig(task="pick_spoon").pretrain_spec(), runs_dir=runs_dir, progress=False)
 
 
 @pytest.fixture

@@ -34,10 +34,13 @@ class AdaptConfig:
     """Seed of the base policy's pretraining (fixed across adaptation seeds: one frozen policy)."""
     policy_steps: int | None = None
     """Pretraining gradient steps (None: the preset's ``train_steps``)."""
-    demo_noise: float = 0.0
+    demo_noise: float = 0.002
     """Position noise std (m) of the demonstrator that records the pretraining demos."""
-    demo_speed_jitter: float = 0.0
-    """Per-episode demonstrator speed factor ``1 + U(-j, j)``: human-like variety in the demos."""
+    demo_speed_jitter: float = 0.3
+    """Per-episode demonstrator speed factor ``1 + U(-j, j)``: human-like variety in the demos.
+    Demonstrations by people vary from one to the next; a policy fitted to one scripted motion
+    collapses onto it, and every correction then inverts to a noise far outside N(0, I)
+    (measured: median noise RMS 3.9 for clean demos vs 0.9 for these, on pick_spoon)."""
     execute_steps: int = 16
     """Actions of each decoded 16-step chunk executed open loop before the next observation
     (one RL step = one executed prefix; the human's corrections are executed the same way)."""

@@ -65,7 +65,9 @@ class FoldTowel(GripperTaskEnv):
 
     @classmethod
     def default_config(cls) -> FoldTowelConfig:
-        return FoldTowelConfig()
+        # Shift magnitude calibrated so that the 30-demo base policy starts at 10-35 % Overall with
+        # 0 % OOD (docs/envs.md, "Calibration"; docs/results/shift_calibration.md).
+        return FoldTowelConfig(shift_scale=0.1)
 
     def _bind_ids(self) -> None:
         super()._bind_ids()

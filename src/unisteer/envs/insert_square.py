@@ -75,7 +75,9 @@ class InsertSquare(GripperTaskEnv):
 
     @classmethod
     def default_config(cls) -> InsertSquareConfig:
-        return InsertSquareConfig()
+        # Shift magnitude calibrated so that the 30-demo base policy starts at 10-35 % Overall with
+        # 0 % OOD (docs/envs.md, "Calibration"; docs/results/shift_calibration.md).
+        return InsertSquareConfig(shift_scale=0.3)
 
     @property
     def peg_half(self) -> np.ndarray:

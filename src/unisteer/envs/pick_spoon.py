@@ -69,7 +69,9 @@ class PickSpoon(GripperTaskEnv):
 
     @classmethod
     def default_config(cls) -> PickSpoonConfig:
-        return PickSpoonConfig()
+        # Shift magnitude calibrated so that the 30-demo base policy starts at 10-35 % Overall with
+        # 0 % OOD (docs/envs.md, "Calibration"; docs/results/shift_calibration.md).
+        return PickSpoonConfig(shift_scale=2.0)
 
     def _apply_placement(self, placement: Placement) -> None:
         m = self.model

@@ -81,7 +81,9 @@ class StackBlocks(GripperTaskEnv):
 
     @classmethod
     def default_config(cls) -> StackBlocksConfig:
-        return StackBlocksConfig()
+        # Shift magnitude calibrated so that the 30-demo base policy starts at 10-35 % Overall with
+        # 0 % OOD (docs/envs.md, "Calibration"; docs/results/shift_calibration.md).
+        return StackBlocksConfig(shift_scale=0.3)
 
     def half_size(self, block: str) -> float:
         """Half edge length (m) of ``block`` (``"block_a"`` or ``"block_b"``), shift included."""
