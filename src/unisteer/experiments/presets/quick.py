@@ -1,10 +1,11 @@
 """``quick``: every table and figure end to end, reduced so the whole reproduction finishes in
 under 30 minutes on 2 cores (measured: see docs/experiments.md).
 
-Reduced how: two tasks (pick_spoon and insert_square, the tasks of Tables 2 and 4), 800 env steps
-per task (27 s of robot time, 1 % of the paper's 45 / 60 minutes), rounds of 4 episodes and a
-2-episode warm-up. All methods share these settings; only the budget and round size differ from
-``full``. Its numbers prove the pipeline, not the paper's claims.
+Reduced how: two tasks (pick_spoon and insert_square, the tasks of Tables 2 and 4), 600 env steps
+per task (20 s of robot time; 0.7 % of the paper's 45 min, 0.6 % of its 60 min), rounds of 4
+episodes, a 2-episode warm-up and an evaluation every 2 rounds (the 20-trial protocol is most of a
+short run's time). All methods share these settings. Its numbers prove the pipeline, not the
+paper's claims.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from unisteer.experiments.config import (
 def make(
     *,
     seeds: tuple[int, ...] = (0, 1, 2),
-    budget: int = 800,
+    budget: int = 600,
     tasks: tuple[str, ...] = ("pick_spoon", "insert_square"),
     methods: tuple[str, ...] = ("unisteer", "dsrl", "dagger"),
     episodes_per_round: int = 4,
@@ -40,7 +41,7 @@ def make(
         common={
             "episodes_per_round": episodes_per_round,
             "warmup_episodes": 2,
-            "eval_every_rounds": 1,
+            "eval_every_rounds": 2,
             "noise_bound": 2.0,
             "sac_preset": "cpu",
             "utd_ratio": 2,

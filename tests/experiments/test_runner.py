@@ -1,0 +1,46 @@
+"""The runner's bookkeeping with a stand-in for the adaptation run: process pool, failures, resume."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from unisteer.experiments.plan import build_plan
+from unisteer.experiments.presets import get_preset
+from unisteer.experiments.report import runtime
+from unisteer.experiments.runner import ERROR_FILE, RUNNER_LOG, execute_plan
+
+
+def fake_execute(config: dict, run_dir: str, runs_dir: str, resume: bool, progress: bool) -> float:
+    """Writes a summary like a finished run; fails for DSRL seed 1 (module level: picklable)."""
+    if config["method"] == "dsrl" and config["seed"] == 1:
+        raise RuntimeError("boom")
+    Path(run_dir).mkdir(parents=True, exist_ok=True)
+    (Path(run_dir) / "summary.json").write_text(json.dumps({"config": config}))
+    return 0.25
+
+
+def _plan():
+    return build_plan(get_preset("quick", tasks=("pick_spoon",), methods=("unisteer", "dsrl"), tables=(1,)))
+
+
+def _log(out: Path) -> list[dict]:
+    return [json.loads(x) for x in (out / RUNNER_LOG).read_text().splitlines()]
+
+
+def test_pool_runs_everything_records_failures_and_resume_retries_only_those(tmp_path, monkeypatch):
+    monkeypatch.setattr("unisteer.experiments.runner.ensure_base_policies", lambda *a, **k: None)
+    plan, out = _plan(), tmp_path / "exp"
+    assert len(plan.runs) == 6
+    outcomes = execute_plan(plan, out, jobs=2, progress=False, execute=fake_execute)
+    status = {o.run_dir.relative_to(out).as_posix(): o.status for o in outcomes}
+    assert sorted(status.values()) == ["done"] * 5 + ["failed"]
+    failed = "runs/pick_spoon/dsrl/seed1"
+    assert status[failed] == "failed"
+    assert "RuntimeError: boom" in (out / failed / ERROR_FILE).read_text()
+    assert len(_log(out)) == 6 and all(r["wall_seconds"] == 0.25 for r in _log(out) if r["status"] == "done")
+    assert runtime(out)["failed"] == {failed: "RuntimeError: boom"}
+    # --resume: the five finished runs are skipped, the failed one is retried (and fails again).
+    outcomes = execute_plan(plan, out, resume=True, jobs=1, progress=False, execute=fake_execute)
+    assert sorted(o.status for o in outcomes) == ["failed"] + ["skipped"] * 5
+    assert len(_log(out)) == 7 and _log(out)[-1]["resumed"] is True
