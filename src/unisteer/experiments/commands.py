@@ -69,9 +69,12 @@ def run_paper(args: argparse.Namespace) -> int:
         outcomes = execute_plan(
             plan, out, runs_dir=args.runs, resume=args.resume, jobs=args.jobs, progress=not args.no_progress
         )
-        done = sum(o.status == "done" for o in outcomes)
+        counts = {k: sum(o.status == k for o in outcomes) for k in ("done", "skipped", "failed")}
         took = time.perf_counter() - start
-        print(f"{done} runs executed, {len(outcomes) - done} skipped (finished), in {took:.0f} s")
+        print(
+            f"runs: {counts['done']} executed, {counts['skipped']} skipped (finished), "
+            f"{counts['failed']} failed, in {took:.0f} s"
+        )
     summary = build_report(plan, out, results, command=_command(args))
     print((results / "tables.md").read_text())
     if "targets" in summary:
