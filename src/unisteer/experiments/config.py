@@ -185,7 +185,7 @@ class ExperimentPreset:
     tables: tuple[int, ...] = ALL_TABLES
     """Which tables to run and report (Table 3 and Figure 3 use Table 1's runs)."""
     expected_minutes: float | None = None
-    """Measured (or estimated, see the preset's file) wall time on 2 cores, for the docs."""
+    """Wall time on 2 cores, for the docs: measured for ``quick``, estimated for ``full``."""
 
     def __post_init__(self) -> None:
         self.seeds = tuple(int(s) for s in self.seeds)

@@ -3,9 +3,9 @@
 Budget: the paper's minutes per task scaled by 1/27 (45 min -> 3 000 steps = 1.7 robot minutes;
 60 min -> 4 000 steps = 2.2; 100 min -> 6 700 steps = 3.7), the same for every method. Rounds of 8
 episodes (the paper's: DAgger's 8 human trajectories per round), 1 pure-human trajectory per round
-for UniSteer, an evaluation after every round. Sized for about 2 hours on 2 cores with
-``--jobs 2`` (an estimate from the quick preset's per-step costs; see docs/experiments.md), and
-resumable in pieces with ``--resume``.
+for UniSteer, an evaluation after every round. Estimated (from the quick preset's measured
+per-step costs, not measured itself; see docs/experiments.md) at about 2.6 h sequential and
+1.3-1.5 h with ``--jobs 2`` on 2 free cores; resumable in pieces with ``--resume``.
 """
 
 from __future__ import annotations
@@ -62,5 +62,5 @@ def make(
         table3=Table3Config(fixed_point_iters=(4, 8, 16, 32), anderson_iters=(4, 8), max_samples=2000),
         table4=t4,
         tables=tables,
-        expected_minutes=120.0,
+        expected_minutes=156.0,
     )

@@ -1,5 +1,5 @@
 """``quick``: every table and figure end to end, reduced so the whole reproduction finishes in
-under 30 minutes on 2 cores (measured: see docs/experiments.md).
+under 30 minutes on 2 cores (measured: 11 min on the shared 2 cores; docs/experiments.md).
 
 Reduced how: two tasks (pick_spoon and insert_square, the tasks of Tables 2 and 4), 600 env steps
 per task (20 s of robot time; 0.7 % of the paper's 45 min, 0.6 % of its 60 min), rounds of 4
@@ -53,5 +53,5 @@ def make(
         table3=Table3Config(fixed_point_iters=(4, 8, 16, 32), anderson_iters=(4, 8), max_samples=400),
         table4=t4,
         tables=tables,
-        expected_minutes=30.0,
+        expected_minutes=11.0,
     )
