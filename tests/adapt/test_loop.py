@@ -24,25 +24,37 @@ def _run(cfg, run_dir, policy, rounds=None, resume=False):
     return run
 
 
-@pytest.mark.slow
-def test_dsrl_raises_success_and_keeps_the_decoder_frozen(tmp_path, base_policy):
+def test_dsrl_learns_only_in_noise_space(tmp_path, base_policy):
+    """Adaptation updates the actor and critics; the base policy's weights stay bit-identical.
+    (That success rises is tested where steering is the only way: test_steering_learns.py.)"""
     before = {k: v.clone() for k, v in base_policy.state_dict().items()}
-    cfg = AdaptConfig(
-        method="dsrl",
-        total_env_steps=2500,
-        seed=0,
-        **{**SMALL, "episodes_per_round": 8, "warmup_episodes": 4},
-    )
+    cfg = AdaptConfig(method="dsrl", total_env_steps=1500, seed=0, **SMALL)
     run = _run(cfg, tmp_path / "dsrl", base_policy)
     summary = json.loads((tmp_path / "dsrl" / "summary.json").read_text())
     evals = read_metrics(tmp_path / "dsrl", "eval")
-    assert evals[0]["eval/policy"] == "base"
-    # Steering the noise of a frozen decoder is the only way to change behaviour here.
-    assert summary["final"]["eval/overall"] >= summary["initial"]["eval/overall"] + 0.1, evals
-    assert summary["policy_frozen"]
+    assert evals[0]["eval/policy"] == "base" and evals[-1]["eval/policy"] == "adapted"
+    assert summary["env_steps"] >= 1500 and summary["policy_frozen"]
     after = base_policy.state_dict()
     assert all(torch.equal(before[k], after[k]) for k in before)
-    assert run.agent.num_updates > 100
+    assert run.agent.num_updates > 50
+    rounds = read_metrics(tmp_path / "dsrl", "round")
+    assert all(np.isfinite(r["train/critic_loss"]) for r in rounds if "train/critic_loss" in r)
+
+
+@pytest.mark.slow
+def test_unisteer_beats_dsrl_at_the_same_budget(tmp_path, base_policy):
+    """pick_spoon under the shift: the base policy fails every OOD placement. With the same
+    interaction budget and seed, human corrections inverted into noise targets beat noise-space
+    RL alone."""
+    finals = {}
+    for method in ("unisteer", "dsrl"):
+        cfg = AdaptConfig(method=method, total_env_steps=2000, seed=0)
+        _run(cfg, tmp_path / method, base_policy)
+        summary = json.loads((tmp_path / method / "summary.json").read_text())
+        assert summary["initial"]["eval/ood"] == 0.0
+        assert 2000 <= summary["env_steps"] < 2600
+        finals[method] = summary["final"]["eval/overall"]
+    assert finals["unisteer"] > finals["dsrl"], finals
 
 
 def test_corrections_land_in_both_buffers_and_invert_back(tmp_path, base_policy):
