@@ -82,8 +82,9 @@ def main(argv: list[str] | None = None) -> int:
         "|---|---|---|---|---|---|",
     ]
     for r in rows:
-        ms = [r[k] for k in ("actor_sample_ms", "actor_deterministic_ms", "step_sample_ms", "step_deterministic_ms")]
-        lines.append(f"| {r['sac_preset']} | {r['policy_preset']} | " + " | ".join(f"{v:.3f}" for v in ms) + " |")
+        keys = ("actor_sample_ms", "actor_deterministic_ms", "step_sample_ms", "step_deterministic_ms")
+        cells = [r["sac_preset"], r["policy_preset"], *(f"{r[k]:.3f}" for k in keys)]
+        lines.append("| " + " | ".join(cells) + " |")
     lines += ["", "A chunk of 16 actions lasts 533 ms at 30 Hz; the control step must fit well inside it."]
     md = "\n".join(lines)
     print(md)
