@@ -1,14 +1,16 @@
-"""A pretrained pick_spoon base policy in a temporary runs cache (about 20 s to build)."""
+"""The pick_spoon base policy the experiment runs ask for, pretrained once into a temporary runs
+cache (about 20 s)."""
 
 from pathlib import Path
 
 import pytest
 
-from unisteer.adapt.pretrain import PretrainSpec, pretrain
+from unisteer.adapt.config import AdaptConfig
+from unisteer.adapt.pretrain import pretrain
 
 
 @pytest.fixture(scope="session")
 def exp_runs_dir(tmp_path_factory) -> Path:
     runs = tmp_path_factory.mktemp("exp_runs")
-    pretrain(PretrainSpec("pick_spoon", n_demos=30, preset="cpu", seed=0), runs_dir=runs, progress=False)
+    pretrain(AdaptConfig(task="pick_spoon").pretrain_spec(), runs_dir=runs, progress=False)
     return runs

@@ -48,6 +48,10 @@ SHARED_FIELDS: frozenset[str] = frozenset(
         "policy_preset",
         "n_demos",
         "policy_seed",
+        "policy_steps",
+        "demo_noise",
+        "demo_speed_jitter",
+        "execute_steps",
         "obs_mode",
         "shift",
     }

@@ -88,12 +88,9 @@ def _log(out: Path, spec: RunSpec, run_dir: Path, seconds: float, resumed: bool,
 def ensure_base_policies(plan: Plan, runs_dir: Path, *, progress: bool) -> None:
     """Pretrain (or find cached) every base policy the plan needs, before any worker starts, so
     parallel runs never race to build the same one."""
-    from unisteer.adapt.pretrain import PretrainSpec, pretrain
+    from unisteer.adapt.pretrain import pretrain
 
-    specs = {
-        PretrainSpec(r.config.task, r.config.n_demos, r.config.policy_preset, r.config.policy_seed)
-        for r in plan.runs
-    }
+    specs = {r.config.pretrain_spec() for r in plan.runs}
     for spec in sorted(specs, key=lambda s: s.name):
         pretrain(spec, runs_dir=runs_dir, progress=progress)
 
