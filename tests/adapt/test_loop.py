@@ -208,3 +208,16 @@ def test_dagger_fine_tunes_a_copy_on_pure_human_rounds(tmp_path, base_policy):
         assert n == cfg.episodes_per_round
         assert all(data[f"s{i}"].shape[0] == data[f"a{i}"].shape[0] for i in range(n))
         assert sum(data[f"a{i}"].shape[0] for i in range(n)) == rnd["human/steps"]
+
+
+def test_direct_supervision_has_no_noise_targets(tmp_path, base_policy):
+    from unisteer.adapt.loop import NO_INVERSION
+
+    cfg = AdaptConfig(method="unisteer", supervision="direct", total_env_steps=10_000, **SMALL)
+    run = _run(cfg, tmp_path / "direct", base_policy, rounds=1)
+    rnd = read_metrics(tmp_path / "direct", "round")[0]
+    assert rnd["human/chunks"] > 0 and len(run.demo_buffer) == rnd["human/chunks"]
+    demo = run.demo_buffer.gather(np.arange(len(run.demo_buffer)))
+    assert (demo["inversion_error"] == NO_INVERSION).all() and (demo["z"] == 0).all()
+    assert len(run.rl_buffer) == run.state.chunks - rnd["human/chunks"]  # only autonomous chunks
+    assert "sft/loss" in rnd and np.isfinite(rnd["sft/loss"])  # the action loss was optimised

@@ -17,6 +17,7 @@ checkpoint from which ``resume`` continues.
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -29,6 +30,9 @@ from unisteer.adapt.supervision import direct_update, sft_update
 from unisteer.envs import execute_chunk
 from unisteer.flow import project_to_bound
 from unisteer.rl import DemoBuffer, ReplayBuffer, SACAgent, StateEncoder, get_preset
+
+NO_INVERSION = -1.0
+"""``inversion_error`` of a demo row under direct action supervision (no noise target exists)."""
 
 
 class Adaptation(RunBase):
@@ -128,9 +132,11 @@ class Adaptation(RunBase):
         b = cfg.noise_bound
         target = self.steered.normalize_chunk(chunk)
         steps = cfg.project_steps if cfg.target_handling == "project" else 0
+        start = time.perf_counter()
         handled, handled_mse = project_to_bound(
             self.steered.decoder, res.noise, target, cond, b, clip=cfg.target_clip, steps=steps
         )
+        rs.project_seconds.append(time.perf_counter() - start)
         rs.inversion_seconds.append(res.seconds)
         rs.inversion_mse.append(float(res.recon_mse[0]))
         rs.handled_mse.append(float(handled_mse[0]))
@@ -159,7 +165,7 @@ class Adaptation(RunBase):
             if corrected:
                 chunk = decision.chunk
                 if cfg.supervision == "direct":  # no noise target at all (Table 2's third row)
-                    z_store, sft_target, err = None, torch.zeros(self.steered.noise_shape), float("nan")
+                    z_store, sft_target, err = None, torch.zeros(self.steered.noise_shape), NO_INVERSION
                 else:
                     z_store, sft_target, err = self._invert(chunk, cond, rs)
                 rs.interventions += int(not prev_human)

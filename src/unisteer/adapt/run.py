@@ -77,6 +77,7 @@ class RoundStats:
     policy_chunks: int = 0
     interventions: int = 0
     inversion_seconds: list[float] = field(default_factory=list)
+    project_seconds: list[float] = field(default_factory=list)
     inversion_mse: list[float] = field(default_factory=list)
     handled_mse: list[float] = field(default_factory=list)
     beyond_bound: list[float] = field(default_factory=list)
@@ -118,6 +119,8 @@ class RoundStats:
             "human/chunk_fraction": self.human_chunks / max(1, self.human_chunks + self.policy_chunks),
         }
         out.update(stats("seconds", self.inversion_seconds))
+        out["inversion/seconds_sum"] = float(sum(self.inversion_seconds))
+        out["inversion/project_seconds_sum"] = float(sum(self.project_seconds))
         out.update(stats("recon_mse", self.inversion_mse))
         out.update(stats("handled_recon_mse", self.handled_mse))
         out.update(stats("fraction_beyond_bound", self.beyond_bound))

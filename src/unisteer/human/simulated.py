@@ -12,8 +12,9 @@ Takeover rule (evaluated at every chunk boundary while the policy is in control)
 The human reacts ``reaction_chunks`` chunks after the rule first fires (the policy keeps acting
 meanwhile), then provides the expert's chunk (with the expert's own action noise, delay and speed
 knobs) for at least ``min_chunks`` chunks and hands back once the proposal agrees with the expert
-again (deviation below ``handback_threshold``) or after ``max_chunks``. A per-round budget caps the
-corrected chunks. Everything random is seeded.
+again (deviation below ``handback_threshold``) or after ``max_chunks``; after handing back it lets
+the policy act for ``cooldown_chunks`` chunks before it may take over again. A per-round budget
+caps the corrected chunks. Everything random is seeded.
 """
 
 from __future__ import annotations
@@ -36,8 +37,9 @@ class SimulatedHumanConfig:
     stall_chunks: int = 3
     stall_distance: float = 0.01
     reaction_chunks: int = 0
-    min_chunks: int = 2
-    max_chunks: int = 8
+    min_chunks: int = 1
+    max_chunks: int = 3
+    cooldown_chunks: int = 1
     budget_chunks_per_round: int = 60
     action_noise: float = 0.0  # expert position noise std (m)
     reaction_delay: int = 0  # expert delay (control steps) inside a chunk
@@ -51,8 +53,8 @@ class SimulatedHumanConfig:
         for name in ("stall_chunks", "min_chunks", "max_chunks"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
-        if self.reaction_chunks < 0 or self.budget_chunks_per_round < 0:
-            raise ValueError("reaction_chunks and budget_chunks_per_round must be >= 0")
+        if self.reaction_chunks < 0 or self.budget_chunks_per_round < 0 or self.cooldown_chunks < 0:
+            raise ValueError("reaction_chunks, budget_chunks_per_round and cooldown_chunks must be >= 0")
         if self.min_chunks > self.max_chunks:
             raise ValueError("min_chunks must be <= max_chunks")
 
@@ -84,6 +86,7 @@ class SimulatedHuman:
         self.in_control = False
         self.control_chunks = 0
         self.pending = -1  # chunks until a triggered takeover happens (-1: none pending)
+        self.cooldown = 0  # chunks the policy is left alone after a hand-back
         self.pending_reason = ""
         self.ee_history: list[np.ndarray] = []
 
@@ -121,10 +124,14 @@ class SimulatedHuman:
             ):
                 self.in_control = False
                 self.ee_history.clear()
+                self.cooldown = c.cooldown_chunks
                 return Decision(None, "handback")
             return self._take(plan, "continue")
         if self.budget_left <= 0:
             return Decision(None, "budget")
+        if self.cooldown > 0:
+            self.cooldown -= 1
+            return Decision(None, "cooldown")
         if self.pending < 0:
             reason = self._trigger(u, proposed, plan)
             if not reason:
