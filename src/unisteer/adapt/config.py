@@ -87,6 +87,10 @@ class AdaptConfig:
     the action error that remains after handling."""
     project_steps: int = 50
     """Adam steps of ``project``."""
+    sft_max_error: float | None = 0.05
+    """SFT leaves out corrections whose in-bound target still misses the correction by more than
+    this action MSE (normalised units; the RL buffer keeps them, with their exact noise). None
+    supervises every correction."""
     pure_human_per_round: int = 1
     """Pure human trajectories (takeover from the first chunk) at the start of each round."""
     human: SimulatedHumanConfig = field(default_factory=SimulatedHumanConfig)
@@ -137,6 +141,8 @@ class AdaptConfig:
             raise ValueError(f"ood_fraction must be in [0, 1], got {self.ood_fraction}")
         if not self.noise_bound > 0 or not self.sft_lr > 0 or not self.dagger_lr > 0:
             raise ValueError("noise_bound, sft_lr and dagger_lr must be > 0")
+        if self.sft_max_error is not None and not self.sft_max_error > 0:
+            raise ValueError(f"sft_max_error must be None or > 0, got {self.sft_max_error}")
         if not 0.0 < self.target_clip <= 1.0:
             raise ValueError(f"target_clip must be in (0, 1], got {self.target_clip}")
         if self.pure_human_per_round > self.episodes_per_round:

@@ -99,7 +99,15 @@ class Adaptation(RunBase):
         if self.cfg.supervision == "direct":
             self.accumulate(direct_update(self.agent, self.sft_optimizer, batch, steered=self.steered))
         else:
-            self.accumulate(sft_update(self.agent, self.sft_optimizer, batch, clip=self.cfg.target_clip))
+            self.accumulate(
+                sft_update(
+                    self.agent,
+                    self.sft_optimizer,
+                    batch,
+                    clip=self.cfg.target_clip,
+                    max_error=self.cfg.sft_max_error,
+                )
+            )
 
     def _update(self) -> None:
         cfg = self.cfg

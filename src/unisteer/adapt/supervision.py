@@ -29,20 +29,37 @@ def _actor_mean(agent: SACAgent, obs: dict[str, torch.Tensor]) -> torch.Tensor:
 
 
 def sft_update(
-    agent: SACAgent, optimizer: torch.optim.Optimizer, batch: dict[str, Any], *, clip: float
+    agent: SACAgent,
+    optimizer: torch.optim.Optimizer,
+    batch: dict[str, Any],
+    *,
+    clip: float,
+    max_error: float | None = None,
 ) -> dict[str, float]:
-    """One step of ``L_demo`` on a demo batch; returns ``sft/loss`` and ``sft/target_clipped``."""
+    """One step of ``L_demo`` on a demo batch.
+
+    ``max_error`` (normalised action MSE) leaves out rows whose target, once inside the bound,
+    no longer reproduces the correction (``inversion_error`` above it): imitating such a target
+    would teach the actor a noise that decodes to some other action. Returns ``sft/loss``,
+    ``sft/target_clipped`` and ``sft/rows_used`` (fraction of the batch supervised).
+    """
     b = agent.cfg.noise_bound * clip
     target = batch["z"].clamp(-b, b)
-    pred = _actor_mean(agent, batch["obs"])
-    loss = (pred - target).pow(2).mean()
+    use = torch.ones(target.shape[0], dtype=torch.bool)
+    if max_error is not None:
+        use = batch["inversion_error"] <= max_error
+    metrics = {
+        "sft/target_clipped": float((batch["z"].abs() > b).float().mean()),
+        "sft/rows_used": float(use.float().mean()),
+    }
+    if not bool(use.any()):
+        return metrics
+    pred = _actor_mean(agent, {k: v[use] for k, v in batch["obs"].items()})
+    loss = (pred - target[use]).pow(2).mean()
     optimizer.zero_grad(set_to_none=True)
     loss.backward()
     optimizer.step()
-    return {
-        "sft/loss": float(loss.detach()),
-        "sft/target_clipped": float((batch["z"].abs() > b).float().mean()),
-    }
+    return {"sft/loss": float(loss.detach()), **metrics}
 
 
 def direct_update(
