@@ -58,12 +58,9 @@ class SteeredPolicy:
         return {"state": s.squeeze(0).float().numpy()}
 
     def encode(self, obs: Mapping[str, Any]) -> torch.Tensor:
-        """``cond: (B, C)`` for one (or a batch of) observation(s); computed once per chunk."""
-        batch = {
-            k: (np.asarray(v)[None] if k == "state" and np.asarray(v).ndim == 1 else v)
-            for k, v in obs.items()
-        }
-        return self.decoder.encode(batch)
+        """``cond: (B, C)`` for one observation (unbatched arrays) or a batch; once per chunk."""
+        unbatched = np.asarray(obs["state"]).ndim == 1
+        return self.decoder.encode({k: np.asarray(v)[None] if unbatched else v for k, v in obs.items()})
 
     def decode(self, z: torch.Tensor, cond: torch.Tensor) -> np.ndarray:
         """``z: (B, H, A)`` normalised noise -> ``(B, H, 7)`` float64 chunks in environment units."""
