@@ -258,3 +258,48 @@ class ExperimentPreset:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+def build_preset(
+    name: str,
+    *,
+    seeds: tuple[int, ...],
+    budgets: dict[str, int],
+    tasks: tuple[str, ...],
+    methods: tuple[str, ...],
+    tables: tuple[int, ...],
+    episodes_per_round: int,
+    warmup_episodes: int,
+    eval_every_rounds: int,
+    table3_max_samples: int,
+    expected_minutes: float,
+    common: dict[str, Any] | None = None,
+) -> ExperimentPreset:
+    """What every preset shares: the settings common to all methods (noise bound, SAC preset,
+    update-to-data ratio, one pure-human trajectory per round), Tables 2 and 4 restricted to the
+    preset's tasks, and Table 3's solvers."""
+    t2, t4 = table2_default(), table4_default()
+    t2.tasks = t4.tasks = tuple(t for t in t2.tasks if t in tasks) or tuple(tasks[:1])
+    return ExperimentPreset(
+        name=name,
+        seeds=seeds,
+        budget_env_steps=budgets,
+        common={
+            "episodes_per_round": episodes_per_round,
+            "warmup_episodes": warmup_episodes,
+            "eval_every_rounds": eval_every_rounds,
+            "noise_bound": 2.0,
+            "sac_preset": "cpu",
+            "utd_ratio": 2,
+            "pure_human_per_round": 1,
+            **(common or {}),
+        },
+        table1=Table1Config(tasks=tasks, methods=methods),
+        table2=t2,
+        table3=Table3Config(
+            fixed_point_iters=(4, 8, 16, 32), anderson_iters=(4, 8), max_samples=table3_max_samples
+        ),
+        table4=t4,
+        tables=tables,
+        expected_minutes=expected_minutes,
+    )

@@ -12,14 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from unisteer.experiments.config import (
-    PAPER_MINUTES,
-    ExperimentPreset,
-    Table1Config,
-    Table3Config,
-    table2_default,
-    table4_default,
-)
+from unisteer.experiments.config import PAPER_MINUTES, ExperimentPreset, build_preset
 
 TASKS = ("pick_spoon", "stack_blocks", "insert_square", "fold_towel")
 
@@ -41,26 +34,17 @@ def make(
         budgets = dict.fromkeys(tasks, int(budget))
     else:
         budgets = {t: int(round(PAPER_MINUTES[t] * 60 * 30 * budget_scale, -2)) for t in tasks}
-    t2, t4 = table2_default(), table4_default()
-    t2.tasks = t4.tasks = tuple(t for t in t2.tasks if t in tasks) or tuple(tasks[:1])
-    return ExperimentPreset(
-        name="full",
+    return build_preset(
+        "full",
         seeds=seeds,
-        budget_env_steps=budgets,
-        common={
-            "episodes_per_round": episodes_per_round,
-            "warmup_episodes": 4,
-            "eval_every_rounds": 1,
-            "noise_bound": 2.0,
-            "sac_preset": "cpu",
-            "utd_ratio": 2,
-            "pure_human_per_round": 1,
-            **(common or {}),
-        },
-        table1=Table1Config(tasks=tasks, methods=methods),
-        table2=t2,
-        table3=Table3Config(fixed_point_iters=(4, 8, 16, 32), anderson_iters=(4, 8), max_samples=2000),
-        table4=t4,
+        budgets=budgets,
+        tasks=tasks,
+        methods=methods,
         tables=tables,
+        episodes_per_round=episodes_per_round,
+        warmup_episodes=4,
+        eval_every_rounds=1,
+        table3_max_samples=2000,
         expected_minutes=156.0,
+        common=common,
     )

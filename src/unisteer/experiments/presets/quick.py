@@ -12,13 +12,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from unisteer.experiments.config import (
-    ExperimentPreset,
-    Table1Config,
-    Table3Config,
-    table2_default,
-    table4_default,
-)
+from unisteer.experiments.config import ExperimentPreset, build_preset
 
 
 def make(
@@ -32,26 +26,17 @@ def make(
     common: dict[str, Any] | None = None,
 ) -> ExperimentPreset:
     """The quick preset; ``budget`` is env steps per task (the same for every task and method)."""
-    t2, t4 = table2_default(), table4_default()
-    t2.tasks = t4.tasks = tuple(t for t in t2.tasks if t in tasks) or tuple(tasks[:1])
-    return ExperimentPreset(
-        name="quick",
+    return build_preset(
+        "quick",
         seeds=seeds,
-        budget_env_steps=dict.fromkeys(tasks, int(budget)),
-        common={
-            "episodes_per_round": episodes_per_round,
-            "warmup_episodes": 2,
-            "eval_every_rounds": 2,
-            "noise_bound": 2.0,
-            "sac_preset": "cpu",
-            "utd_ratio": 2,
-            "pure_human_per_round": 1,
-            **(common or {}),
-        },
-        table1=Table1Config(tasks=tasks, methods=methods),
-        table2=t2,
-        table3=Table3Config(fixed_point_iters=(4, 8, 16, 32), anderson_iters=(4, 8), max_samples=400),
-        table4=t4,
+        budgets=dict.fromkeys(tasks, int(budget)),
+        tasks=tasks,
+        methods=methods,
         tables=tables,
+        episodes_per_round=episodes_per_round,
+        warmup_episodes=2,
+        eval_every_rounds=2,
+        table3_max_samples=400,
         expected_minutes=11.0,
+        common=common,
     )
