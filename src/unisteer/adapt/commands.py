@@ -32,6 +32,8 @@ def run_pretrain(args: argparse.Namespace) -> int:
 
 
 def _parse_value(text: str):
+    if text in ("None", "none"):
+        return None
     try:
         return json.loads(text)
     except json.JSONDecodeError:

@@ -63,6 +63,8 @@ class AdaptConfig:
     """b: the actor's noise is ``b * tanh(u)``; overrides the preset (DSRL's action_magnitude)."""
     utd_ratio: int = 2
     """SAC updates per executed chunk (overrides the preset)."""
+    temperature_lr: float | None = None
+    """Adam rate of log(alpha); ``None`` keeps the preset's (the paper's 3e-4)."""
     # --- UniSteer ----------------------------------------------------------------------------
     schedule: str = "sft_then_rl"
     """Per update step: ``sft_then_rl`` (Algorithm 1), ``rl_then_sft``, ``sft_only``, ``rl_only``."""
@@ -161,6 +163,13 @@ class AdaptConfig:
             self.demo_noise,
             self.demo_speed_jitter,
         )
+
+    def sac_overrides(self) -> dict[str, Any]:
+        """The fields of this config that override the SAC preset (``get_preset(name, **these)``)."""
+        out: dict[str, Any] = {"noise_bound": self.noise_bound, "utd_ratio": self.utd_ratio}
+        if self.temperature_lr is not None:
+            out["temperature_lr"] = self.temperature_lr
+        return out
 
     @property
     def uses_human(self) -> bool:

@@ -42,7 +42,7 @@ class Adaptation(RunBase):
     def _build(self, *, resume: bool) -> None:
         cfg = self.cfg
         state_dim = int(self.env.unwrapped.state_dim)
-        sac = get_preset(cfg.sac_preset, noise_bound=cfg.noise_bound, utd_ratio=cfg.utd_ratio)
+        sac = get_preset(cfg.sac_preset, **cfg.sac_overrides())
         shape = self.steered.noise_shape
         self.agent = SACAgent(sac, StateEncoder({"state": state_dim}), shape, seed=cfg.seed)
         spec = {"state": ((state_dim,), np.float32)}
