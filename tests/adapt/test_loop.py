@@ -182,6 +182,7 @@ def test_non_empty_run_dir_needs_resume(tmp_path, base_policy):
         dict(noise_bound=0.0),
         dict(pure_human_per_round=9),
         dict(target_clip=0.0),
+        dict(sft_output="mode"),
     ],
 )
 def test_bad_config_raises(bad):

@@ -99,15 +99,59 @@ def run_adapt(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bound(text: str) -> float | None:
+    if text.lower() in ("none", "inf", "exact"):
+        return None
+    value = float(text)
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"a bound must be > 0 (or 'none'), got {text!r}")
+    return value
+
+
+def run_ceiling(args: argparse.Namespace) -> int:
+    from unisteer.adapt.ceiling import steering_ceiling
+    from unisteer.adapt.config import AdaptConfig
+    from unisteer.adapt.pretrain import pretrain
+    from unisteer.policies import FlowMatchingPolicy
+
+    torch.set_num_threads(args.threads)
+    if args.policy is None:
+        spec = AdaptConfig(task=args.task).pretrain_spec()
+        args.policy = pretrain(spec, runs_dir=args.runs, progress=not args.no_progress)
+    rows = steering_ceiling(
+        args.task, FlowMatchingPolicy.load(args.policy), args.bounds, progress=not args.no_progress
+    )
+    if args.json:
+        print(json.dumps({"task": args.task, "policy": str(args.policy), "rows": rows}, indent=1))
+        return 0
+    print(f"steering ceiling of {args.policy} on {args.task} (oracle in-bound noise, 20 trials)")
+    print("| bound | ID | OOD | Overall | action MSE of executed chunks (mean) |\n|---|---|---|---|---|")
+    for r in rows:
+        cells = ["-" if r[k] is None else f"{100 * r[k]:.0f}%" for k in ("id", "ood", "overall")]
+        bound = "exact" if r["bound"] is None else f"{r['bound']:g}"
+        print(f"| {bound} | " + " | ".join(cells) + f" | {r['handled_mse_mean']:.3g} |")
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
+    from unisteer.adapt.config import AdaptConfig
+
     p = sub.add_parser("pretrain", help="fit the frozen base policy to a task's demonstrations")
     _add_common(p)
     p.add_argument("--n-demos", type=int, default=30)
     p.add_argument("--preset", default="cpu", help="FlowMatchingPolicy preset (cpu, default)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--steps", type=int, default=None, help="gradient steps (default: the preset's)")
-    p.add_argument("--demo-noise", type=float, default=0.0, help="demonstrator position noise std (m)")
-    p.add_argument("--demo-speed-jitter", type=float, default=0.0, help="per-episode speed factor 1+U(-j,j)")
+    recipe = AdaptConfig()  # the demonstration recipe that `unisteer adapt` pretrains with
+    p.add_argument(
+        "--demo-noise", type=float, default=recipe.demo_noise, help="demonstrator position noise std (m)"
+    )
+    p.add_argument(
+        "--demo-speed-jitter",
+        type=float,
+        default=recipe.demo_speed_jitter,
+        help="per-episode speed factor 1+U(-j,j)",
+    )
     p.add_argument("--force", action="store_true", help="retrain even if a checkpoint exists")
     p.set_defaults(func=run_pretrain)
 
@@ -129,3 +173,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     a.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events")
     a.set_defaults(func=run_adapt)
+
+    c = sub.add_parser(
+        "ceiling",
+        help="success of oracle in-bound noise: what noise steering of a base policy can reach",
+        description="At every chunk, invert the expert's next chunk through the frozen decoder, "
+        "bring the noise inside the bound as UniSteer's SFT targets are, and execute it. The "
+        "success is an upper bound for a noise actor at that bound.",
+    )
+    _add_common(c)
+    c.add_argument(
+        "--policy", type=Path, default=None, help="base policy directory (default: the one adapt pretrains)"
+    )
+    c.add_argument(
+        "--bounds", type=_bound, nargs="+", default=[2.0, 4.0, None], help="noise bounds b; 'none' = exact"
+    )
+    c.add_argument("--json", action="store_true")
+    c.set_defaults(func=run_ceiling)

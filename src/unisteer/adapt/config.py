@@ -65,6 +65,10 @@ class AdaptConfig:
     """SAC updates per executed chunk (overrides the preset)."""
     temperature_lr: float | None = None
     """Adam rate of log(alpha); ``None`` keeps the preset's (the paper's 3e-4)."""
+    init_temperature: float | None = None
+    """Initial alpha; ``None`` keeps the preset's (the paper's 1.0)."""
+    backup_entropy: bool | None = None
+    """Soft TD target (entropy in the backup); ``None`` keeps the preset's (True)."""
     # --- UniSteer ----------------------------------------------------------------------------
     schedule: str = "sft_then_rl"
     """Per update step: ``sft_then_rl`` (Algorithm 1), ``rl_then_sft``, ``sft_only``, ``rl_only``."""
@@ -75,6 +79,8 @@ class AdaptConfig:
     """M for the inversion (Adam steps for ``optimize``)."""
     sft_lr: float = 6e-5
     """Adam learning rate of the actor-SFT step (paper: 6e-5)."""
+    sft_output: str = "mean"
+    """What L_demo supervises: ``mean`` (``b * tanh(mu(s))``) or ``sample`` (a draw ``z ~ psi``)."""
     sft_batch_size: int = 64
     """Demo-buffer rows per SFT step."""
     sft_updates_per_chunk: int = 2
@@ -121,6 +127,7 @@ class AdaptConfig:
             "supervision": (self.supervision, SUPERVISIONS),
             "obs_mode": (self.obs_mode, ("state", "image")),
             "target_handling": (self.target_handling, TARGET_HANDLING),
+            "sft_output": (self.sft_output, ("mean", "sample")),
         }
         for name, (value, allowed) in checks.items():
             if value not in allowed:
@@ -167,8 +174,9 @@ class AdaptConfig:
     def sac_overrides(self) -> dict[str, Any]:
         """The fields of this config that override the SAC preset (``get_preset(name, **these)``)."""
         out: dict[str, Any] = {"noise_bound": self.noise_bound, "utd_ratio": self.utd_ratio}
-        if self.temperature_lr is not None:
-            out["temperature_lr"] = self.temperature_lr
+        for name in ("temperature_lr", "init_temperature", "backup_entropy"):
+            if getattr(self, name) is not None:
+                out[name] = getattr(self, name)
         return out
 
     @property

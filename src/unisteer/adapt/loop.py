@@ -17,7 +17,6 @@ checkpoint from which ``resume`` continues.
 
 from __future__ import annotations
 
-import time
 from typing import Any
 
 import numpy as np
@@ -28,7 +27,6 @@ from unisteer.adapt.run import RoundStats, RunBase
 from unisteer.adapt.steered import SteeredAgent
 from unisteer.adapt.supervision import direct_update, sft_update
 from unisteer.envs import execute_chunk
-from unisteer.flow import project_to_bound
 from unisteer.rl import DemoBuffer, ReplayBuffer, SACAgent, StateEncoder, get_preset
 
 NO_INVERSION = -1.0
@@ -106,6 +104,7 @@ class Adaptation(RunBase):
                     batch,
                     clip=self.cfg.target_clip,
                     max_error=self.cfg.sft_max_error,
+                    output=self.cfg.sft_output,
                 )
             )
 
@@ -136,15 +135,18 @@ class Adaptation(RunBase):
         (``target_handling``). Diagnostics of both are recorded in ``rs``.
         """
         cfg = self.cfg
-        res = self.steered.invert(chunk[None], cond, method=cfg.supervision, iters=cfg.inversion_iters)
         b = cfg.noise_bound
-        target = self.steered.normalize_chunk(chunk)
-        steps = cfg.project_steps if cfg.target_handling == "project" else 0
-        start = time.perf_counter()
-        handled, handled_mse = project_to_bound(
-            self.steered.decoder, res.noise, target, cond, b, clip=cfg.target_clip, steps=steps
+        out = self.steered.bounded_target(
+            chunk[None],
+            cond,
+            b,
+            method=cfg.supervision,
+            iters=cfg.inversion_iters,
+            clip=cfg.target_clip,
+            project_steps=cfg.project_steps if cfg.target_handling == "project" else 0,
         )
-        rs.project_seconds.append(time.perf_counter() - start)
+        res, handled, handled_mse = out.inversion, out.handled, out.handled_mse
+        rs.project_seconds.append(out.project_seconds)
         rs.inversion_seconds.append(res.seconds)
         rs.inversion_mse.append(float(res.recon_mse[0]))
         rs.handled_mse.append(float(handled_mse[0]))

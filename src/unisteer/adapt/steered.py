@@ -12,17 +12,36 @@ it converts between the environment's units and the decoder's normalised action 
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
-from unisteer.flow import FlowDecoder, InversionResult, invert
+from unisteer.flow import FlowDecoder, InversionResult, invert, project_to_bound
 from unisteer.policies import FlowMatchingPolicy
 
 NoiseFn = Callable[[Mapping[str, np.ndarray]], torch.Tensor]
 """``noise_fn(actor_obs) -> z: (1, H, A)`` for one observation."""
+
+
+@dataclass
+class BoundedTarget:
+    """A correction's noise: the exact inverse and the in-bound target the bounded actor can output.
+
+    Attributes:
+        inversion: the exact inverse (any magnitude) with its diagnostics, batch ``B``.
+        handled: ``(B, H, A)`` the target inside ``+- clip * b``.
+        handled_mse: ``(B,)`` ``mean((G(s, handled) - a_h)^2)``, normalised action units.
+        project_seconds: wall time of bringing the targets inside the bound.
+    """
+
+    inversion: InversionResult
+    handled: torch.Tensor
+    handled_mse: torch.Tensor
+    project_seconds: float
 
 
 class SteeredPolicy:
@@ -79,6 +98,30 @@ class SteeredPolicy:
     def invert(self, chunk: np.ndarray, cond: torch.Tensor, **kwargs: Any) -> InversionResult:
         """Noise target for an environment-unit chunk ``(B, H, 7)``: ``invert(decoder, a_norm, cond)``."""
         return invert(self.decoder, self.normalize_chunk(chunk), cond, **kwargs)
+
+    def bounded_target(
+        self,
+        chunk: np.ndarray,
+        cond: torch.Tensor,
+        bound: float,
+        *,
+        method: str = "fixed_point",
+        iters: int = 16,
+        clip: float = 0.98,
+        project_steps: int = 50,
+    ) -> BoundedTarget:
+        """Invert an environment-unit chunk ``(B, H, 7)`` and bring the noise inside ``|z| <= clip * b``.
+
+        ``project_steps = 0`` clamps; otherwise :func:`~unisteer.flow.project_to_bound` searches
+        the box for the noise that best reproduces the chunk through the decoder.
+        """
+        res = self.invert(chunk, cond, method=method, iters=iters)
+        target = self.normalize_chunk(chunk)
+        start = time.perf_counter()
+        handled, handled_mse = project_to_bound(
+            self.decoder, res.noise, target, cond, bound, clip=clip, steps=project_steps
+        )
+        return BoundedTarget(res, handled, handled_mse, time.perf_counter() - start)
 
 
 class SteeredAgent:

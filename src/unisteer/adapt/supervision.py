@@ -28,6 +28,13 @@ def _actor_mean(agent: SACAgent, obs: dict[str, torch.Tensor]) -> torch.Tensor:
     return agent.actor.mean(feats)
 
 
+def _actor_sample(agent: SACAgent, obs: dict[str, torch.Tensor]) -> torch.Tensor:
+    """A reparametrised draw ``z ~ psi(.|s)`` (the agent's own generator): ``(B, H, A)``."""
+    with torch.no_grad():
+        feats = agent.encoder(obs)
+    return agent.actor(feats, generator=agent.generator).z
+
+
 def sft_update(
     agent: SACAgent,
     optimizer: torch.optim.Optimizer,
@@ -35,8 +42,13 @@ def sft_update(
     *,
     clip: float,
     max_error: float | None = None,
+    output: str = "mean",
 ) -> dict[str, float]:
     """One step of ``L_demo`` on a demo batch.
+
+    ``output="mean"`` supervises the deterministic output ``b * tanh(mu(s))``; ``"sample"``
+    supervises a reparametrised draw ``z ~ psi(.|s)``, whose expected loss is the mean's plus the
+    spread, so it also narrows the actor's exploration where corrections were given.
 
     ``max_error`` (normalised action MSE) leaves out rows whose target, once inside the bound,
     no longer reproduces the correction (``inversion_error`` above it): imitating such a target
@@ -54,7 +66,10 @@ def sft_update(
     }
     if not bool(use.any()):
         return metrics
-    pred = _actor_mean(agent, {k: v[use] for k, v in batch["obs"].items()})
+    if output not in ("mean", "sample"):
+        raise ValueError(f"output must be 'mean' or 'sample', got {output!r}")
+    sub = {k: v[use] for k, v in batch["obs"].items()}
+    pred = _actor_mean(agent, sub) if output == "mean" else _actor_sample(agent, sub)
     loss = (pred - target[use]).pow(2).mean()
     optimizer.zero_grad(set_to_none=True)
     loss.backward()

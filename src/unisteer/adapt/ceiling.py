@@ -1,0 +1,125 @@
+"""The steering ceiling: what bounded noise can make the frozen decoder do at all.
+
+Noise steering (DSRL and UniSteer alike) can only execute chunks ``G(s, z)`` with ``|z| <= b``.
+:class:`OracleSteeringAgent` measures the best case: at every chunk it asks the task's expert what
+it would do next, inverts that chunk through the decoder, brings the noise inside the bound exactly
+as UniSteer's SFT targets are (:meth:`SteeredPolicy.bounded_target`), and executes the decoded
+chunk. Its success under the evaluation protocol is an upper bound for any noise actor at that
+bound that imitates the expert, and it separates two failure causes:
+
+* the ceiling is low: the decoder cannot produce the needed actions from in-bound noise (a
+  property of the base policy and of ``b``; no amount of learning fixes it);
+* the ceiling is high but an adapted actor is not: the noise actor did not learn or generalise
+  the targets (a learning problem).
+
+``steering_ceiling(task, policy, bounds=(2.0, 4.0, None))`` runs it for several bounds
+(``None``: the exact inverse, no bound). Results: ``docs/results/ceiling.md``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+import torch
+
+from unisteer.adapt.steered import SteeredPolicy
+from unisteer.envs.experts import make_expert
+from unisteer.policies import FlowMatchingPolicy
+
+
+class OracleSteeringAgent:
+    """Evaluation agent that executes ``G(s, z*)``, ``z*`` the in-bound inverse of the expert's chunk.
+
+    Args:
+        steered: the frozen policy.
+        task: whose expert proposes the chunks (noise-free, speed 1).
+        bound: the noise bound ``b``; ``None`` executes the exact inverse (which reproduces the
+            expert's chunk to round-off, so the ceiling is the expert's own success).
+        iters, clip, project_steps: as ``AdaptConfig.inversion_iters``, ``target_clip`` and
+            ``project_steps`` (the same handling as UniSteer's SFT targets).
+
+    After a run, ``handled_mse`` lists the action MSE (normalised units) of every executed chunk.
+    """
+
+    def __init__(
+        self,
+        steered: SteeredPolicy,
+        task: str,
+        bound: float | None,
+        *,
+        iters: int = 16,
+        clip: float = 0.98,
+        project_steps: int = 50,
+    ) -> None:
+        if bound is not None and not bound > 0:
+            raise ValueError(f"bound must be > 0 or None, got {bound}")
+        self.steered, self.task, self.bound = steered, task, bound
+        self.iters, self.clip, self.project_steps = iters, clip, project_steps
+        self.expert = make_expert(task, seed=0)
+        self.handled_mse: list[float] = []
+
+    def reset(self, env: Any) -> None:
+        self.expert.reset(env)
+
+    def act_chunk(self, obs: dict[str, np.ndarray], env: Any) -> np.ndarray:
+        """The ``(execute_steps, 7)`` chunk decoded from the oracle noise at ``obs``."""
+        st = self.steered
+        chunk = self.expert.plan_chunk(env, st.horizon)
+        cond = st.encode(obs)
+        if self.bound is None:
+            res = st.invert(chunk[None], cond, method="fixed_point", iters=self.iters)
+            z, mse = res.noise, res.recon_mse
+        else:
+            out = st.bounded_target(
+                chunk[None],
+                cond,
+                self.bound,
+                iters=self.iters,
+                clip=self.clip,
+                project_steps=self.project_steps,
+            )
+            z, mse = out.handled, out.handled_mse
+        self.handled_mse.append(float(mse[0]))
+        return st.decode(z, cond)[0, : st.execute_steps]
+
+
+def steering_ceiling(
+    task: str,
+    policy: FlowMatchingPolicy,
+    bounds: Sequence[float | None] = (2.0, 4.0, None),
+    *,
+    seed: int = 0,
+    shift: bool = True,
+    progress: bool = True,
+    **agent_kwargs: Any,
+) -> list[dict[str, Any]]:
+    """The 20-trial protocol with :class:`OracleSteeringAgent` at each bound.
+
+    Returns one row per bound: ``bound`` (``None`` = exact inverse), ``id`` / ``ood`` /
+    ``overall`` success fractions (``None`` where the task reports no split),
+    ``handled_mse_mean`` / ``_median`` over executed chunks, ``chunks``.
+    """
+    from unisteer.eval.protocol import evaluate
+
+    torch.manual_seed(seed)
+    steered = SteeredPolicy(policy)
+    rows = []
+    for bound in bounds:
+        agent = OracleSteeringAgent(steered, task, bound, **agent_kwargs)
+        name = "oracle noise, exact inverse" if bound is None else f"oracle noise, b={bound:g}"
+        report = evaluate(task, agent, seed=seed, shift=shift, progress=progress, policy_name=name)
+        mse = np.asarray(agent.handled_mse, dtype=np.float64)
+        rows.append(
+            {
+                "bound": bound,
+                "id": report.id,
+                "ood": report.ood,
+                "overall": report.overall,
+                "handled_mse_mean": float(mse.mean()) if mse.size else None,
+                "handled_mse_median": float(np.median(mse)) if mse.size else None,
+                "chunks": int(mse.size),
+            }
+        )
+    return rows
