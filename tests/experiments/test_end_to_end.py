@@ -59,7 +59,11 @@ def test_reduced_preset_end_to_end_and_resume(tmp_path, exp_runs_dir, capsys):
 
     # summary.json matches the run directories' own metrics.
     summary = json.loads((results / "summary.json").read_text())
-    assert summary["methods"] == ["initial", "unisteer", "dsrl"] and summary["seeds"] == [0, 1]
+    assert summary["methods"] == ["initial", "zero_noise", "unisteer", "dsrl"] and summary["seeds"] == [0, 1]
+    # The learning-free reference was evaluated once, on the same protocol.
+    (ref_file,) = (out / "reference").glob("pick_spoon-*.json")
+    ref = json.loads(ref_file.read_text())
+    assert summary["zero_noise"]["pick_spoon"] == ref and 0.0 <= ref["overall"] <= 1.0
     for method in ("unisteer", "dsrl"):
         dirs = [r.run_dir(out) for r in plan.runs if r.method == method]
         finals = [read_metrics(d, "eval")[-1] for d in dirs]

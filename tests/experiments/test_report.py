@@ -195,3 +195,34 @@ def test_supervision_costs_without_inversion(fabricated):
     spec = next(r for r in plan.runs if "direct" in r.label)
     costs = supervision_costs(load_run(spec.run_dir(out)))
     assert costs["inversion_seconds"] is None and costs["corrected_chunks"] == 40
+
+
+def test_zero_noise_reference_is_a_column_and_a_check(fabricated, tmp_path):
+    from unisteer.experiments.reference import REFERENCE_DIR, zero_noise_reference
+
+    plan, out = fabricated
+    spec = plan.cells_of(1)[0].runs[0].config.pretrain_spec()
+    ref_dir = out / REFERENCE_DIR
+    ref_dir.mkdir()
+    (ref_dir / f"pick_spoon-{AdaptName(spec, 'pick_spoon')}.json").write_text(
+        json.dumps({"id": 0.5, "ood": 0.0, "overall": 0.4})
+    )
+    (ref_dir / f"fold_towel-{AdaptName(spec, 'fold_towel')}.json").write_text(
+        json.dumps({"id": None, "ood": None, "overall": 0.3})
+    )
+    assert set(zero_noise_reference(plan, out)) == {"pick_spoon", "fold_towel"}
+    summary = build_report(plan, out, tmp_path / "results")
+    assert summary["methods"] == ["initial", "zero_noise", "unisteer", "dsrl"]
+    assert summary["zero_noise"]["pick_spoon"] == {"id": 0.5, "ood": 0.0, "overall": 0.4}
+    assert summary["zero_noise"]["average"]["overall"] == pytest.approx(0.35)
+    checks = {c["name"]: c for c in summary["targets"]["checks"]}
+    u_avg = summary["unisteer"]["average"]["overall"]
+    assert checks["unisteer_minus_zero_noise"]["value"] == pytest.approx(u_avg - 0.35)
+    md = (tmp_path / "results" / "table1.md").read_text()
+    assert "Base, z = 0 (no learning)" in md and "| 40.0 |" in md and "| 35.0 |" in md
+
+
+def AdaptName(spec, task):  # noqa: N802 - the base policy's name for another task of the same preset
+    from dataclasses import replace
+
+    return replace(spec, task=task).name

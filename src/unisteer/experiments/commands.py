@@ -47,6 +47,7 @@ def run_paper(args: argparse.Namespace) -> int:
     from unisteer.experiments.presets import get_preset
     from unisteer.experiments.report import build_report
     from unisteer.experiments.runner import execute_plan
+    from unisteer.experiments.reference import ensure_zero_noise_reference
 
     torch.set_num_threads(1)
     params = {}
@@ -69,6 +70,8 @@ def run_paper(args: argparse.Namespace) -> int:
         outcomes = execute_plan(
             plan, out, runs_dir=args.runs, resume=args.resume, jobs=args.jobs, progress=not args.no_progress
         )
+        if 1 in preset.tables:
+            ensure_zero_noise_reference(plan, out, args.runs, progress=not args.no_progress)
         counts = {k: sum(o.status == k for o in outcomes) for k in ("done", "skipped", "failed")}
         took = time.perf_counter() - start
         print(

@@ -20,7 +20,13 @@ import numpy as np  # noqa: E402
 
 from unisteer.experiments.aggregate import COMPOSITION, RunResult, average_curve, composition_per_round  # noqa: E402
 
-METHOD_NAMES = {"unisteer": "UniSteer", "dsrl": "DSRL", "dagger": "DAgger", "initial": "Initial policy"}
+METHOD_NAMES = {
+    "unisteer": "UniSteer",
+    "dsrl": "DSRL",
+    "dagger": "DAgger",
+    "initial": "Initial policy",
+    "zero_noise": "Base, z = 0 (no learning)",
+}
 KIND_COLORS = {"model_only": "#4C72B0", "mixed": "#DD8452", "pure_human": "#C44E52"}
 METHOD_COLORS = {"unisteer": "#2CA02C", "dsrl": "#1F77B4", "dagger": "#D62728"}
 

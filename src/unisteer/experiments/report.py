@@ -6,7 +6,8 @@ Files (``results_dir``)::
     table1.md ... table4.md    the same tables one per file
     figure3a_composition.png   trajectory composition per round (UniSteer, DSRL, DAgger)
     figure3b_success.png       average success over env steps and over wall-clock time
-    summary.json               {method: {task: {split: success}}} + seeds, budget, human effort,
+    summary.json               {method: {task: {split: success}}} (plus the z = 0 reference
+                               ``zero_noise``, see experiments.reference) + seeds, budget, human effort,
                                the other tables' numbers and the targets (see build_summary)
     figure3.json, table3_inversion.json   the plotted / tabulated numbers
     runs/<task>/<label>/seed<k>/{config,summary}.json, metrics.jsonl   raw copies of each run
@@ -22,11 +23,13 @@ from typing import Any
 
 from unisteer.experiments import tables as tb
 from unisteer.experiments.aggregate import (
+    SPLITS,
     RunResult,
     Stat,
     average_overall,
     load_run,
     pure_human_per_round,
+    stat,
     success_stats,
     supervision_stats,
     training_time,
@@ -35,7 +38,11 @@ from unisteer.experiments.config import ExperimentPreset
 from unisteer.experiments.inversion_table import collect_corrections, inversion_table
 from unisteer.experiments.plan import Cell, Plan
 from unisteer.experiments.plots import plot_composition, plot_success_curves
+from unisteer.experiments.reference import zero_noise_reference
 from unisteer.experiments.runner import RUNNER_LOG
+
+ZERO = "zero_noise"
+"""Table 1's learning-free reference column: the base policy decoded from z = 0."""
 
 RAW_FILES = ("config.json", "summary.json", "metrics.jsonl")
 
@@ -63,6 +70,11 @@ def table1_data(plan: Plan, out: Path) -> dict[str, Any]:
     # The initial policy: every run's first evaluation (the same frozen policy and noise seed).
     initial_runs = {t: [r for m in methods for r in runs[m][t]] for t in tasks}
     success["initial"] = _success_block(initial_runs, which="initial")
+    refs = zero_noise_reference(plan, out)
+    if refs:
+        success[ZERO] = {t: {k: stat([refs[t].get(k)]) for k in SPLITS} for t in tasks if t in refs}
+        mean = stat([refs[t]["overall"] for t in tasks if t in refs]).mean
+        success[ZERO]["average"] = {"overall": Stat(mean, None, 1)}  # no seeds to spread over
     budget = {b["task"]: b for b in plan.preset.budget_table()}
     return {
         "tasks": tasks,
@@ -155,6 +167,16 @@ def check_targets(t1: dict[str, Any], preset: ExperimentPreset) -> dict[str, Any
             "met": None if u_php is None else bool(u_php <= tg.pure_human_per_round),
         }
     )
+    d = diff(avg("unisteer"), avg(ZERO))
+    checks.append(
+        {
+            "name": "unisteer_minus_zero_noise",
+            "description": "UniSteer minus the learning-free base policy at z = 0 (average Overall)",
+            "value": d,
+            "threshold": "> 0",
+            "met": None if d is None else bool(d > 0),
+        }
+    )
     d = diff(ood_mean("unisteer"), ood_mean("dsrl"))
     checks.append(
         {
@@ -181,7 +203,7 @@ def build_summary(t1: dict[str, Any], preset: ExperimentPreset, extra: dict[str,
     """``{method: {task: {split: success_fraction}}}`` (task ``average`` = mean of task Overall,
     fold_towel's ID / OOD null), listed in ``methods``; ``spread`` holds the std over seeds in the
     same shape; plus seeds, budget, pure-human trajectories per round, targets and ``extra``."""
-    keys = ["initial", *t1["methods"]]
+    keys = ["initial", *([ZERO] if ZERO in t1["success"] else []), *t1["methods"]]
     out: dict[str, Any] = {"methods": keys}
     spread: dict[str, Any] = {}
     for m in keys:

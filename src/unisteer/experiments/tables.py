@@ -44,8 +44,8 @@ def _splits(success: dict[str, dict[str, Stat]], task: str) -> list[str]:
 
 def table1(data: dict[str, Any], expected: int) -> str:
     """Table 1: success after adaptation, with the average row, then the training time."""
-    cols = ["initial", *data["methods"]]
     success = data["success"]
+    cols = ["initial", *(["zero_noise"] if "zero_noise" in success else []), *data["methods"]]
     head = (
         "| Task | Budget (env steps / robot min) | Split | "
         + " | ".join(METHOD_NAMES.get(c, c) for c in cols)
@@ -59,9 +59,11 @@ def table1(data: dict[str, Any], expected: int) -> str:
             cells = [
                 pct(
                     success[c][task][split],
-                    expected,
-                    None if c == "initial" else success["initial"][task][split],
+                    1 if c == "zero_noise" else expected,  # one deterministic evaluation
+                    None if c in ("initial", "zero_noise") else success["initial"][task][split],
                 )
+                if task in success[c]
+                else "–"
                 for c in cols
             ]
             lead = f"{task} | {budget['env_steps']} / {budget['robot_minutes']:.2f}" if first else " | "
@@ -69,8 +71,8 @@ def table1(data: dict[str, Any], expected: int) -> str:
     avg = [
         pct(
             success[c]["average"]["overall"],
-            expected,
-            None if c == "initial" else success["initial"]["average"]["overall"],
+            1 if c == "zero_noise" else expected,
+            None if c in ("initial", "zero_noise") else success["initial"]["average"]["overall"],
         )
         for c in cols
     ]
