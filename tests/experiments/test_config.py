@@ -85,3 +85,16 @@ def test_selecting_tables_selects_runs():
     plan = build_plan(get_preset("quick", tables=(3,)))
     assert {r.method for r in plan.runs} == {"unisteer"}  # Table 3 inverts UniSteer's corrections
     assert {c.table for c in plan.cells} == {1}
+
+
+def test_cli_set_applies_to_every_method_and_rejects_unknown_fields():
+    from unisteer.experiments.commands import _common_overrides
+
+    common = _common_overrides(["noise_bound=4.0", "temperature_lr=None"])
+    assert common == {"noise_bound": 4.0, "temperature_lr": None}
+    plan = build_plan(get_preset("quick", common=common))
+    assert {r.config.noise_bound for r in plan.runs} == {4.0}
+    with pytest.raises(SystemExit, match="unknown AdaptConfig field 'bogus'"):
+        _common_overrides(["bogus=1"])
+    with pytest.raises(SystemExit, match="key=value"):
+        _common_overrides(["noise_bound"])

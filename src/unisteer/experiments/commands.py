@@ -22,6 +22,25 @@ def _names(text: str) -> tuple[str, ...]:
     return tuple(x.strip() for x in text.split(",") if x.strip())
 
 
+def _common_overrides(items: list[str]) -> dict:
+    """``--set key=value`` (JSON values) -> settings applied to every method (the preset's common)."""
+    from dataclasses import fields
+
+    from unisteer.adapt.commands import _parse_value
+    from unisteer.adapt.config import AdaptConfig
+
+    known = {f.name for f in fields(AdaptConfig)}
+    out = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise SystemExit(f"--set expects key=value, got {item!r}")
+        if key not in known:
+            raise SystemExit(f"--set: unknown AdaptConfig field {key!r}; known: {sorted(known)}")
+        out[key] = _parse_value(value)
+    return out
+
+
 def _command(args: argparse.Namespace) -> str:
     parts = ["unisteer", "experiment", "paper", "--preset", args.preset]
     if args.out is not None:
@@ -36,6 +55,8 @@ def _command(args: argparse.Namespace) -> str:
             parts += [flag, ",".join(value)]
     if args.budget is not None:
         parts += ["--budget", str(args.budget)]
+    for item in args.set or []:
+        parts += ["--set", item]
     if args.jobs != 1:
         parts += ["--jobs", str(args.jobs)]
     parts += [f for f, on in (("--resume", args.resume), ("--only-report", args.only_report)) if on]
@@ -61,6 +82,8 @@ def run_paper(args: argparse.Namespace) -> int:
         params["tasks"] = args.tasks
     if args.methods is not None:
         params["methods"] = args.methods
+    if args.set:
+        params["common"] = _common_overrides(args.set)
     preset = get_preset(args.preset, **params)
     plan = build_plan(preset)
     out = args.out or Path(args.runs) / "experiments" / preset.name
@@ -108,6 +131,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--methods", type=_names, default=None, help="override Table 1's methods, e.g. unisteer,dsrl"
     )
     a.add_argument("--budget", type=int, default=None, help="override the budget (env steps, every task)")
+    a.add_argument(
+        "--set",
+        action="append",
+        metavar="KEY=VALUE",
+        help="an AdaptConfig setting for every method (the preset's common), e.g. --set noise_bound=4.0",
+    )
     a.add_argument("--only-report", action="store_true", help="rebuild tables and plots from existing runs")
     a.add_argument("--no-progress", action="store_true")
     a.set_defaults(func=run_paper)
