@@ -71,7 +71,9 @@ def _mean_sd(values: list[float | None]) -> str:
     vals = [v for v in values if v is not None]
     if not vals:
         return "-"
-    return f"{100 * np.mean(vals):.0f} ± {100 * np.std(vals):.0f}"
+    if len(vals) == 1:
+        return f"{100 * vals[0]:.0f}"
+    return f"{100 * np.mean(vals):.0f} ± {100 * np.std(vals, ddof=1):.0f}"
 
 
 def to_markdown(data: dict) -> str:
@@ -87,7 +89,7 @@ def to_markdown(data: dict) -> str:
         "",
         f"Machine: {data['machine']}. Wall time {data['seconds'] / 60:.1f} min.",
         "",
-        "Success (%) on the 20-trial protocol under the deployment shift, mean ± std over the "
+        "Success (%) on the 20-trial protocol under the deployment shift, mean ± sample std over the "
         f"pretraining seeds {sorted({r['seed'] for r in results})} (one 20-trial protocol each). "
         "`oracle b=...`: at every chunk the expert's next chunk, inverted and brought inside the "
         "bound as UniSteer's SFT targets are, is executed; `oracle exact`: the exact inverse.",
@@ -149,6 +151,7 @@ def main() -> None:
         if old["bounds"] != args.bounds:
             raise SystemExit(f"--resume: {args.json} was measured with bounds {old['bounds']}")
         data["results"], data["seconds"] = old["results"], old["seconds"]
+        data["resumed_with"], data["command"] = data["command"], old["command"]
     done = {(r["task"], r["seed"]) for r in data["results"]}
     for task in args.tasks:
         for seed in args.seeds:
