@@ -8,7 +8,8 @@ result bounds what any noise actor at that ``b`` can reach by imitating the expe
 policy's own success (``z ~ N(0, I)``) is measured beside it.
 
 Usage:
-    OMP_NUM_THREADS=1 python benchmarks/ceiling.py --json docs/results/ceiling.json --md docs/results/ceiling.md
+    OMP_NUM_THREADS=1 python benchmarks/ceiling.py \
+        --json docs/results/ceiling.json --md docs/results/ceiling.md
     python benchmarks/ceiling.py --tasks pick_spoon --seeds 0 --bounds 2 none --json /tmp/c.json
 
 The JSON is rewritten after every (task, seed), and ``--resume`` skips the ones it already holds.
@@ -164,7 +165,8 @@ def main() -> None:
             cells = " ".join(
                 f"{'exact' if r['bound'] is None else r['bound']}:{_pct(r['overall'])}" for r in res["rows"]
             )
-            print(f"{task} seed {seed}: base {_pct(res['base']['overall'])} oracle {cells} ({res['seconds']:.0f} s)")
+            base = _pct(res["base"]["overall"])
+            print(f"{task} seed {seed}: base {base} oracle {cells} ({res['seconds']:.0f} s)")
     md = to_markdown(data)
     print(md)
     if args.md:

@@ -8,7 +8,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from unisteer.experiments.aggregate import load_run, stat, step_interp, supervision_costs
+from unisteer.experiments.aggregate import (
+    learning_diagnostics,
+    load_run,
+    stat,
+    step_interp,
+    supervision_costs,
+)
 from unisteer.experiments.config import AblationConfig, ExperimentPreset, Table1Config
 from unisteer.experiments.plan import build_plan
 from unisteer.experiments.report import build_report
@@ -195,6 +201,28 @@ def test_supervision_costs_without_inversion(fabricated):
     spec = next(r for r in plan.runs if "direct" in r.label)
     costs = supervision_costs(load_run(spec.run_dir(out)))
     assert costs["inversion_seconds"] is None and costs["corrected_chunks"] == 40
+
+
+def test_learning_diagnostics_from_rounds(fabricated, tmp_path):
+    plan, out = fabricated
+    spec = next(r for r in plan.runs if r.method == "dsrl" and r.task == "pick_spoon" and r.seed == 0)
+    run = load_run(spec.run_dir(out))
+    assert learning_diagnostics(run) == dict.fromkeys(learning_diagnostics(run))  # no SAC records: all None
+    run.rounds[0].update({"train/alpha": 0.95, "train/entropy": 150.0, "human/chunk_fraction": 0.5})
+    run.rounds[1].update({"train/alpha": 0.9, "train/entropy": 140.0, "human/chunk_fraction": 0.0})
+    run.rounds[1].update({"train/mean_z_abs_mean": 0.1, "train/target_q_mean": 120.0, "sft/rows_used": 0.75})
+    run.rounds[0].update({"inversion/fraction_beyond_bound_mean": 0.4, "human/chunks": 10})
+    run.rounds[1].update({"inversion/fraction_beyond_bound_mean": 0.2, "human/chunks": 30})
+    d = learning_diagnostics(run)
+    assert d["alpha"] == 0.9 and d["entropy"] == 140.0  # the last round's
+    assert d["human_chunk_fraction"] == pytest.approx(0.25)  # the mean over rounds
+    assert d["sft_rows_used"] == 0.75 and d["mean_z_abs"] == 0.1 and d["target_q"] == 120.0
+    assert d["beyond_bound"] == pytest.approx((0.4 * 10 + 0.2 * 30) / 40)  # weighted by corrections
+    results = tmp_path / "results"
+    summary = build_report(plan, out, results)
+    assert summary["diagnostics"]["pick_spoon"]["dsrl"]["alpha"]["n"] == 0
+    assert "| pick_spoon | DSRL | N/A |" in (results / "diagnostics.md").read_text()
+    assert "Learning diagnostics" in (results / "tables.md").read_text()
 
 
 def test_zero_noise_reference_is_a_column_and_a_check(fabricated, tmp_path):

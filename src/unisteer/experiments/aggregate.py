@@ -234,3 +234,55 @@ def average_curve(
         return np.full_like(grid, math.nan), np.full_like(grid, math.nan), 0
     std = curves.std(axis=0, ddof=1) if len(curves) > 1 else np.zeros_like(grid)
     return curves.mean(axis=0), std, len(curves)
+
+
+# ---------------------------------------------------------------------- learning diagnostics
+DIAGNOSTIC_KEYS: tuple[str, ...] = (
+    "alpha",
+    "entropy",
+    "mean_z_abs",
+    "target_q",
+    "human_chunk_fraction",
+    "sft_rows_used",
+    "beyond_bound",
+)
+"""What :func:`learning_diagnostics` reports (see its docstring); not a table of the paper."""
+
+
+def _last(rounds: Sequence[dict[str, Any]], key: str) -> float | None:
+    values = [r[key] for r in rounds if r.get(key) is not None]
+    return float(values[-1]) if values else None
+
+
+def _mean(rounds: Sequence[dict[str, Any]], key: str) -> float | None:
+    values = [r[key] for r in rounds if r.get(key) is not None]
+    return float(np.mean(values)) if values else None
+
+
+def learning_diagnostics(run: RunResult) -> dict[str, float | None]:
+    """Why a run learned what it did, from its round records (None where the method has no such
+    quantity, e.g. DAgger's SAC values):
+
+    * ``alpha``, ``entropy`` (nats, whole H x A noise), ``mean_z_abs`` (mean ``|b tanh(mu)|``, how
+      far the evaluated deterministic output moved from z = 0) and ``target_q`` (mean TD target):
+      the last round's SAC metrics;
+    * ``human_chunk_fraction``: human chunks / all chunks, mean over rounds;
+    * ``sft_rows_used``: fraction of demo rows inside ``sft_max_error``, mean over rounds;
+    * ``beyond_bound``: fraction of exact-inverse entries beyond the bound, mean over corrections.
+    """
+    rounds = run.rounds
+    return {
+        "alpha": _last(rounds, "train/alpha"),
+        "entropy": _last(rounds, "train/entropy"),
+        "mean_z_abs": _last(rounds, "train/mean_z_abs_mean"),
+        "target_q": _last(rounds, "train/target_q_mean"),
+        "human_chunk_fraction": _mean(rounds, "human/chunk_fraction"),
+        "sft_rows_used": _mean(rounds, "sft/rows_used"),
+        "beyond_bound": _weighted(rounds, "inversion/fraction_beyond_bound_mean"),
+    }
+
+
+def diagnostics_stats(runs: Sequence[RunResult]) -> dict[str, Stat]:
+    """:func:`learning_diagnostics` over seeds (every key of :data:`DIAGNOSTIC_KEYS`)."""
+    per_run = [learning_diagnostics(r) for r in runs]
+    return {k: stat(p[k] for p in per_run) for k in DIAGNOSTIC_KEYS}

@@ -66,9 +66,9 @@ def _command(args: argparse.Namespace) -> str:
 def run_paper(args: argparse.Namespace) -> int:
     from unisteer.experiments.plan import build_plan
     from unisteer.experiments.presets import get_preset
+    from unisteer.experiments.reference import ensure_zero_noise_reference
     from unisteer.experiments.report import build_report
     from unisteer.experiments.runner import execute_plan
-    from unisteer.experiments.reference import ensure_zero_noise_reference
 
     torch.set_num_threads(1)
     params = {}

@@ -51,7 +51,7 @@ def ensure_zero_noise_reference(plan: Plan, out: Path, runs_dir: Path, *, progre
         steered = SteeredPolicy(FlowMatchingPolicy.load(pretrain(spec, runs_dir=runs_dir, progress=progress)))
         zero = torch.zeros(1, *steered.noise_shape)
         report = evaluate(
-            task, SteeredAgent(steered, lambda _obs: zero), progress=progress, policy_name="base, z = 0"
+            task, SteeredAgent(steered, lambda _obs, z=zero: z), progress=progress, policy_name="base, z = 0"
         )
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_text(json.dumps({s: getattr(report, s) for s in SPLITS}))

@@ -4,6 +4,7 @@ Files (``results_dir``)::
 
     tables.md                  every table, the budget mapping and the targets, with the command
     table1.md ... table4.md    the same tables one per file
+    diagnostics.md             learning diagnostics of the Table 1 runs (aggregate.learning_diagnostics)
     figure3a_composition.png   trajectory composition per round (UniSteer, DSRL, DAgger)
     figure3b_success.png       average success over env steps and over wall-clock time
     summary.json               {method: {task: {split: success}}} (plus the z = 0 reference
@@ -27,6 +28,7 @@ from unisteer.experiments.aggregate import (
     RunResult,
     Stat,
     average_overall,
+    diagnostics_stats,
     load_run,
     pure_human_per_round,
     stat,
@@ -43,6 +45,9 @@ from unisteer.experiments.runner import RUNNER_LOG
 
 ZERO = "zero_noise"
 """Table 1's learning-free reference column: the base policy decoded from z = 0."""
+
+DIAGNOSTICS = 5
+"""Key of the diagnostics section among the numbered tables (written after Table 4)."""
 
 RAW_FILES = ("config.json", "summary.json", "metrics.jsonl")
 
@@ -276,6 +281,9 @@ def build_report(plan: Plan, out: Path, results: Path, *, command: str = "") -> 
         )
         fig_b = plot_success_curves(t1["runs"], results / "figure3b_success.png")
         (results / "figure3.json").write_text(json.dumps({"composition": fig_a, "success": fig_b}))
+        diag = {t: {m: diagnostics_stats(t1["runs"][m][t]) for m in t1["methods"]} for t in t1["tasks"]}
+        files[DIAGNOSTICS] = tb.diagnostics_table(diag, n)
+        extra["diagnostics"] = _stat_tree(diag)
     if 2 in preset.tables:
         t2 = table2_data(plan, out)
         files[2] = tb.table2(t2, n)
@@ -295,9 +303,11 @@ def build_report(plan: Plan, out: Path, results: Path, *, command: str = "") -> 
         2: "Table 2: action-to-noise supervision strategies (UniSteer)",
         3: "Table 3: inversion of all collected corrections (normalised action units)",
         4: "Table 4: training schedules (UniSteer, success %)",
+        DIAGNOSTICS: "Learning diagnostics of the Table 1 runs (not in the paper; see docs/experiments.md)",
     }
     for i, body in sorted(files.items()):
-        (results / f"table{i}.md").write_text(f"## {titles[i]}\n\n{body}\n")
+        name = "diagnostics.md" if i == DIAGNOSTICS else f"table{i}.md"
+        (results / name).write_text(f"## {titles[i]}\n\n{body}\n")
         sections += [f"## {titles[i]}", "", body, ""]
         if i == 1:
             sections += [

@@ -163,6 +163,25 @@ def table4(data: dict[str, Any], expected: int) -> str:
     return "\n".join(lines)
 
 
+def diagnostics_table(data: dict[str, dict[str, dict[str, Stat]]], expected: int) -> str:
+    """Learning diagnostics per task and method (``data[task][method] -> {key: Stat}``, the keys
+    of :data:`unisteer.experiments.aggregate.DIAGNOSTIC_KEYS`)."""
+    lines = [
+        "| Task | Method | alpha (last) | Entropy (nats, last) | mean abs(z) of the mean (last) | "
+        "TD target (last) | Human chunk fraction | SFT rows used | Inverse beyond bound |",
+        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for task, rows in data.items():
+        for method, s in rows.items():
+            lines.append(
+                f"| {task} | {METHOD_NAMES.get(method, method)} | {num(s['alpha'], expected, '.3f')} | "
+                f"{num(s['entropy'], expected, '.1f')} | {num(s['mean_z_abs'], expected, '.3f')} | "
+                f"{num(s['target_q'], expected, '.1f')} | {num(s['human_chunk_fraction'], expected)} | "
+                f"{num(s['sft_rows_used'], expected)} | {num(s['beyond_bound'], expected)} |"
+            )
+    return "\n".join(lines)
+
+
 def budget_table(rows: list[dict[str, Any]]) -> str:
     lines = [
         "| Task | Budget (env steps) | Robot minutes | Paper (min) | Paper (env steps) | Fraction of paper |",
