@@ -3,9 +3,8 @@
 Budget: the paper's minutes per task scaled by 1/27 (45 min -> 3 000 steps = 1.7 robot minutes;
 60 min -> 4 000 steps = 2.2; 100 min -> 6 700 steps = 3.7), the same for every method. Rounds of 8
 episodes (the paper's: DAgger's 8 human trajectories per round), 1 pure-human trajectory per round
-for UniSteer, an evaluation after every round. Estimated (from the quick preset's measured
-per-step costs, not measured itself; see docs/experiments.md) at about 2.6 h sequential and
-1.3-1.5 h with ``--jobs 2`` on 2 free cores; resumable in pieces with ``--resume``.
+for UniSteer, an evaluation after every round. Measured: 54 min with ``--jobs 2`` on 2 free
+cores (docs/results/paper/RUN.md); resumable in pieces with ``--resume``.
 """
 
 from __future__ import annotations
@@ -45,6 +44,6 @@ def make(
         warmup_episodes=4,
         eval_every_rounds=1,
         table3_max_samples=2000,
-        expected_minutes=156.0,
+        expected_minutes=54.0,
         common=common,
     )
