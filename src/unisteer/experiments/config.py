@@ -189,7 +189,7 @@ class ExperimentPreset:
     tables: tuple[int, ...] = ALL_TABLES
     """Which tables to run and report (Table 3 and Figure 3 use Table 1's runs)."""
     expected_minutes: float | None = None
-    """Wall time on 2 cores, for the docs: measured for ``quick``, estimated for ``full``."""
+    """Wall time on 2 cores, for the docs (measured: ``quick`` at ``--jobs 1``, ``full`` at ``--jobs 2``)."""
 
     def __post_init__(self) -> None:
         self.seeds = tuple(int(s) for s in self.seeds)
