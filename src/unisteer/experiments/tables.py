@@ -109,25 +109,43 @@ TABLE2_ROWS = {
 }
 
 
-def table2(data: dict[str, dict[str, dict[str, Stat]]], expected: int) -> str:
-    """Table 2: supervision strategies (times in seconds, losses in normalised action units²)."""
+Column = tuple[str, str, str]
+"""``(header, stat key, format)``: format ``"pct"`` for a success in percent, else a format spec."""
+
+
+def _task_row_table(
+    data: dict[str, dict[str, dict[str, Stat]]],
+    row_names: dict[str, str],
+    columns: list[Column],
+    expected: int,
+) -> str:
+    """One line per task and row of ``data[task][row] -> {key: Stat}``, one cell per column."""
     lines = [
-        "| Task | Method | Inv. time (s) | Train time (s) | Act. loss (exact inverse) | "
-        "Act. loss (SFT target) | Total time (s) | Success (%) | Corr. traj. | Corr. chunks |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| Task | Method | " + " | ".join(h for h, _, _ in columns) + " |",
+        "|---|---|" + "---:|" * len(columns),
     ]
     for task, rows in data.items():
         for row, s in rows.items():
-            lines.append(
-                f"| {task} | {TABLE2_ROWS.get(row, row)} | {num(s['inversion_seconds'], expected)} | "
-                f"{num(s['training_seconds'], expected, '.1f')} | "
-                f"{num(s['action_loss'], expected, '.2e')} | "
-                f"{num(s['action_loss_target'], expected, '.2e')} | "
-                f"{num(s['total_seconds'], expected, '.1f')} | "
-                f"{pct(s['success'], expected)} | {num(s['correction_trajectories'], expected, '.1f')} | "
-                f"{num(s['corrected_chunks'], expected, '.1f')} |"
-            )
+            cells = [pct(s[k], expected) if f == "pct" else num(s[k], expected, f) for _, k, f in columns]
+            lines.append(f"| {task} | {row_names.get(row, row)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+TABLE2_COLUMNS: list[Column] = [
+    ("Inv. time (s)", "inversion_seconds", ".2f"),
+    ("Train time (s)", "training_seconds", ".1f"),
+    ("Act. loss (exact inverse)", "action_loss", ".2e"),
+    ("Act. loss (SFT target)", "action_loss_target", ".2e"),
+    ("Total time (s)", "total_seconds", ".1f"),
+    ("Success (%)", "success", "pct"),
+    ("Corr. traj.", "correction_trajectories", ".1f"),
+    ("Corr. chunks", "corrected_chunks", ".1f"),
+]
+
+
+def table2(data: dict[str, dict[str, dict[str, Stat]]], expected: int) -> str:
+    """Table 2: supervision strategies (times in seconds, losses in normalised action units²)."""
+    return _task_row_table(data, TABLE2_ROWS, TABLE2_COLUMNS, expected)
 
 
 def table3(rows: list[dict[str, Any]]) -> str:
@@ -163,23 +181,21 @@ def table4(data: dict[str, Any], expected: int) -> str:
     return "\n".join(lines)
 
 
+DIAGNOSTIC_COLUMNS: list[Column] = [
+    ("alpha (last)", "alpha", ".3f"),
+    ("Entropy (nats, last)", "entropy", ".1f"),
+    ("mean abs(z) of the mean (last)", "mean_z_abs", ".3f"),
+    ("TD target (last)", "target_q", ".1f"),
+    ("Human chunk fraction", "human_chunk_fraction", ".2f"),
+    ("SFT rows used", "sft_rows_used", ".2f"),
+    ("Inverse beyond bound", "beyond_bound", ".2f"),
+]
+
+
 def diagnostics_table(data: dict[str, dict[str, dict[str, Stat]]], expected: int) -> str:
     """Learning diagnostics per task and method (``data[task][method] -> {key: Stat}``, the keys
     of :data:`unisteer.experiments.aggregate.DIAGNOSTIC_KEYS`)."""
-    lines = [
-        "| Task | Method | alpha (last) | Entropy (nats, last) | mean abs(z) of the mean (last) | "
-        "TD target (last) | Human chunk fraction | SFT rows used | Inverse beyond bound |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|",
-    ]
-    for task, rows in data.items():
-        for method, s in rows.items():
-            lines.append(
-                f"| {task} | {METHOD_NAMES.get(method, method)} | {num(s['alpha'], expected, '.3f')} | "
-                f"{num(s['entropy'], expected, '.1f')} | {num(s['mean_z_abs'], expected, '.3f')} | "
-                f"{num(s['target_q'], expected, '.1f')} | {num(s['human_chunk_fraction'], expected)} | "
-                f"{num(s['sft_rows_used'], expected)} | {num(s['beyond_bound'], expected)} |"
-            )
-    return "\n".join(lines)
+    return _task_row_table(data, METHOD_NAMES, DIAGNOSTIC_COLUMNS, expected)
 
 
 def budget_table(rows: list[dict[str, Any]]) -> str:
