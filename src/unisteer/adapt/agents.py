@@ -19,19 +19,18 @@ from unisteer.policies import FlowMatchingPolicy
 
 def load_run_agent(run_dir: Path) -> tuple[SteeredAgent, dict[str, Any]]:
     """The adapted policy of a run directory, and its checkpoint's counters."""
-    from unisteer.rl import SACAgent, StateEncoder
+    from unisteer.adapt.config import AdaptConfig
+    from unisteer.adapt.learner import build_noise_agent
+    from unisteer.rl import SACConfig
 
     ck = torch.load(Path(run_dir) / "checkpoint.pt", weights_only=False)
     if not ck.get("policy_dir"):
         raise ValueError(f"{run_dir}: the run does not record its base policy directory")
+    cfg = AdaptConfig.from_dict(ck["config"])
     steered = SteeredPolicy(
-        FlowMatchingPolicy.load(ck["policy_dir"]), execute_steps=ck["config"].get("execute_steps")
+        FlowMatchingPolicy.load(ck["policy_dir"]), execute_steps=cfg.execute_steps, noise_param=cfg.noise_param
     )
-    state_dim = int(steered.policy.config.state_dim)
-    from unisteer.rl import SACConfig
-
-    sac = SACConfig.from_dict(ck["agent"]["config"])
-    agent = SACAgent(sac, StateEncoder({"state": state_dim}), steered.noise_shape)
+    agent = build_noise_agent(cfg, steered, sac=SACConfig.from_dict(ck["agent"]["config"]))
     agent.load_state_dict(ck["agent"])
 
     def noise_fn(actor_obs):

@@ -6,12 +6,25 @@ import json
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
+from unisteer.envs.layouts import check_trials
 from unisteer.human.simulated import SimulatedHumanConfig
 
-METHODS = ("dsrl", "unisteer", "dagger")
+SAC_OVERRIDES = (
+    "utd_ratio", "temperature_lr", "init_temperature", "backup_entropy", "target_entropy_per_dim",
+    "num_critics", "critic_reduction",
+)
+"""AdaptConfig fields that, when not None, override the SAC preset's field of the same name."""
+
+METHODS = ("dsrl", "unisteer", "dagger", "hg_dagger")
 SCHEDULES = ("sft_then_rl", "rl_then_sft", "sft_only", "rl_only")
 SUPERVISIONS = ("fixed_point", "anderson", "optimize", "direct")
 TARGET_HANDLING = ("project", "clamp")
+EVAL_MODES = ("mode", "sample")
+"""How a method's policy is evaluated (``RunBase.eval_agent(mode)``): ``mode`` = the noise actor's
+mean ``b * tanh(mu(s))`` (DSRL, UniSteer), ``z = 0`` (base policy, DAgger's copy); ``sample`` = a
+draw from the actor, ``z ~ N(0, I)`` (base, DAgger)."""
+REWARDS = ("success", "minus_one")
+DISCOUNTS = ("chunk", "step")
 
 
 @dataclass
@@ -56,19 +69,54 @@ class AdaptConfig:
     """Probability that a training episode starts from the OOD region (the eval protocol has 20 %)."""
     eval_every_rounds: int = 1
     """Run the 20-trial protocol after every this many rounds (and before the first, and at the end)."""
+    eval_trials: int = 20
+    """Trials per evaluation, a multiple of 20 (more repeats of the 10 placements, 80/20 ID/OOD;
+    fold_towel: that many consecutive trials)."""
+    eval_headline: str = "mode"
+    """Which of ``EVAL_MODES`` the headline ``eval/id|ood|overall`` report (both are logged as
+    ``eval/mode/...`` and ``eval/sample/...``)."""
     # --- learner -----------------------------------------------------------------------------
+    # Every ``None`` keeps the SAC preset's value (rl/presets). Which anchor uses which value is
+    # in each docstring; which values unisteer chose, and the measurements behind them, are in
+    # docs/rl.md ("Settings").
     sac_preset: str = "cpu"
     """Noise actor / critic preset (``cpu`` or ``paper``)."""
     noise_bound: float = 2.0
-    """b: the actor's noise is ``b * tanh(u)``; overrides the preset (DSRL's action_magnitude)."""
-    utd_ratio: int = 2
-    """SAC updates per executed chunk (overrides the preset)."""
+    """b: the actor's noise is ``b * tanh(u)``; overrides the preset (DSRL's action_magnitude:
+    dsrl_pi0 1.0 on Libero, 2.0 on Aloha, 2.5 on the robot; ajwagen/dsrl 1.5)."""
+    noise_param: str = "full"
+    """What the actor chooses: ``full``, the whole ``H x A`` noise (ajwagen/dsrl), or ``tied``, one
+    ``A``-row repeated over the horizon (dsrl_pi0). A correction is inverted exactly and then, for
+    ``tied``, fitted by the best in-bound row (its action error is ``inversion/handled_recon_mse``)."""
+    utd_ratio: int | None = 2
+    """SAC updates per executed chunk (dsrl_pi0: 20 sim / 30 real; ajwagen/dsrl and RLPD: 20)."""
+    burst_updates: int = 0
+    """Extra SAC updates run once, right after the warm-up episodes (dsrl_pi0: 5 000 after its
+    first real trajectory); 0 turns the burst off."""
     temperature_lr: float | None = None
     """Adam rate of log(alpha); ``None`` keeps the preset's (the paper's 3e-4)."""
     init_temperature: float | None = None
-    """Initial alpha; ``None`` keeps the preset's (the paper's 1.0)."""
+    """Initial alpha (paper and dsrl_pi0: 1.0; HIL-SERL: 1e-2)."""
     backup_entropy: bool | None = None
-    """Soft TD target (entropy in the backup); ``None`` keeps the preset's (True)."""
+    """Entropy term in the TD target (SB3 / ajwagen/dsrl: yes; dsrl_pi0, HIL-SERL, RLPD on sparse
+    tasks: no)."""
+    target_entropy_per_dim: float | None = None
+    """Target entropy per noise dimension (dsrl_pi0 on Libero: -0.5); ``None`` keeps the preset's
+    absolute ``target_entropy`` (paper, dsrl_pi0 on Aloha / robot: 0)."""
+    num_critics: int | None = None
+    """Critic ensemble size (dsrl_pi0: 10 in sim, 2 on the robot; HIL-SERL 2; RLPD 10)."""
+    critic_reduction: str | None = None
+    """``min`` or ``mean`` over the ensemble (dsrl_pi0: mean with 10 in sim, min with 2 on the robot)."""
+    reward: str = "success"
+    """Chunk reward: ``success`` (1 on the chunk that solves the task, else 0) or ``minus_one``
+    (-1 per chunk, 0 on the success chunk: dsrl_pi0's). Success ends the episode (no bootstrap)
+    under both; a time limit bootstraps."""
+    discount: str = "chunk"
+    """``chunk``: gamma per executed chunk (ajwagen/dsrl); ``step``: ``gamma ** execute_steps`` per
+    chunk, i.e. gamma per control step (dsrl_pi0's ``discount ** query_freq``)."""
+    intervention_batch_fraction: float = 0.0
+    """UniSteer: fraction of every SAC batch (critic and actor) drawn from the corrected
+    transitions (HIL-SERL / RLPD: 0.5), the rest from the whole RL buffer; 0 samples uniformly."""
     # --- UniSteer ----------------------------------------------------------------------------
     schedule: str = "sft_then_rl"
     """Per update step: ``sft_then_rl`` (Algorithm 1), ``rl_then_sft``, ``sft_only``, ``rl_only``."""
@@ -128,6 +176,11 @@ class AdaptConfig:
             "obs_mode": (self.obs_mode, ("state", "image")),
             "target_handling": (self.target_handling, TARGET_HANDLING),
             "sft_output": (self.sft_output, ("mean", "sample")),
+            "eval_headline": (self.eval_headline, EVAL_MODES),
+            "noise_param": (self.noise_param, ("full", "tied")),
+            "reward": (self.reward, REWARDS),
+            "discount": (self.discount, DISCOUNTS),
+            "critic_reduction": (self.critic_reduction, (None, "min", "mean")),
         }
         for name, (value, allowed) in checks.items():
             if value not in allowed:
@@ -136,16 +189,22 @@ class AdaptConfig:
             "total_env_steps",
             "episodes_per_round",
             "eval_every_rounds",
-            "utd_ratio",
             "inversion_iters",
             "sft_batch_size",
             "n_demos",
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("warmup_episodes", "sft_updates_per_chunk", "pure_human_per_round", "project_steps"):
+        for name in ("utd_ratio", "num_critics"):
+            if getattr(self, name) is not None and int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be None or >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.intervention_batch_fraction <= 1.0:
+            raise ValueError(f"intervention_batch_fraction must be in [0, 1], got {self.intervention_batch_fraction}")
+        for name in ("warmup_episodes", "sft_updates_per_chunk", "pure_human_per_round", "project_steps",
+                     "burst_updates"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        check_trials(self.eval_trials)
         if not 0.0 <= self.ood_fraction <= 1.0:
             raise ValueError(f"ood_fraction must be in [0, 1], got {self.ood_fraction}")
         if not self.noise_bound > 0 or not self.sft_lr > 0 or not self.dagger_lr > 0:
@@ -172,16 +231,28 @@ class AdaptConfig:
         )
 
     def sac_overrides(self) -> dict[str, Any]:
-        """The fields of this config that override the SAC preset (``get_preset(name, **these)``)."""
-        out: dict[str, Any] = {"noise_bound": self.noise_bound, "utd_ratio": self.utd_ratio}
-        for name in ("temperature_lr", "init_temperature", "backup_entropy"):
+        """The fields of this config that override the SAC preset (``get_preset(name, **these)``).
+
+        ``discount="step"`` turns the preset's per-step gamma into ``gamma ** execute_steps``
+        per chunk (the caller applies it: see :meth:`sac_config`)."""
+        out: dict[str, Any] = {"noise_bound": self.noise_bound}
+        for name in SAC_OVERRIDES:
             if getattr(self, name) is not None:
                 out[name] = getattr(self, name)
         return out
 
+    def sac_config(self):
+        """The run's :class:`~unisteer.rl.SACConfig`: the preset, the overrides, the discount."""
+        from unisteer.rl import get_preset
+
+        sac = get_preset(self.sac_preset, **self.sac_overrides())
+        if self.discount == "step":
+            sac = sac.replace(gamma=sac.gamma ** self.execute_steps)
+        return sac
+
     @property
     def uses_human(self) -> bool:
-        return self.method in ("unisteer", "dagger")
+        return self.method in ("unisteer", "dagger", "hg_dagger")
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -23,11 +23,12 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from unisteer.adapt.learner import actor_obs_spec, build_noise_agent
 from unisteer.adapt.run import RoundStats, RunBase
 from unisteer.adapt.steered import SteeredAgent
 from unisteer.adapt.supervision import direct_update, sft_update
 from unisteer.envs import execute_chunk
-from unisteer.rl import DemoBuffer, ReplayBuffer, SACAgent, StateEncoder, get_preset
+from unisteer.rl import DemoBuffer, ReplayBuffer, reduce_ensemble, sample_mixed
 
 NO_INVERSION = -1.0
 """``inversion_error`` of a demo row under direct action supervision (no noise target exists)."""
@@ -39,12 +40,13 @@ class Adaptation(RunBase):
 
     def _build(self, *, resume: bool) -> None:
         cfg = self.cfg
-        state_dim = int(self.env.unwrapped.state_dim)
-        sac = get_preset(cfg.sac_preset, **cfg.sac_overrides())
-        shape = self.steered.noise_shape
-        self.agent = SACAgent(sac, StateEncoder({"state": state_dim}), shape, seed=cfg.seed)
-        spec = {"state": ((state_dim,), np.float32)}
+        sac = cfg.sac_config()
+        shape = self.steered.actor_noise_shape
+        self.agent = build_noise_agent(cfg, self.steered, sac=sac)
+        spec = actor_obs_spec(self.steered)
         self.rl_buffer = ReplayBuffer(sac.replay_capacity, spec, shape, seed=cfg.seed)
+        # The corrected transitions again (exact noise), for HIL-SERL-style mixed batches.
+        self.intervention_buffer = ReplayBuffer(sac.replay_capacity, spec, shape, seed=cfg.seed + 2)
         journal = self.run_dir / "demo_buffer.journal"
         if resume and journal.exists():
             self.demo_buffer = DemoBuffer.from_journal(
@@ -52,10 +54,12 @@ class Adaptation(RunBase):
             )
         else:
             self.demo_buffer = DemoBuffer(
-                sac.replay_capacity, spec, shape, seed=cfg.seed + 1, journal=journal
+                sac.replay_capacity, spec, shape, chunk_shape=self.steered.noise_shape, seed=cfg.seed + 1,
+                journal=journal,
             )
         self.sft_optimizer = torch.optim.Adam(self.agent.actor.parameters(), lr=cfg.sft_lr)
         self.noise_gen = torch.Generator().manual_seed(cfg.seed)
+        self.burst_done = False
 
     def _persisted_rows(self) -> int:
         return len(self.demo_buffer)
@@ -64,32 +68,39 @@ class Adaptation(RunBase):
         return {
             "agent": self.agent.state_dict(),
             "rl_buffer": self.rl_buffer.state_dict(),
+            "intervention_buffer": self.intervention_buffer.state_dict(),
             "demo_rng": self.demo_buffer.rng.bit_generator.state,
             "sft_optimizer": self.sft_optimizer.state_dict(),
             "noise_gen": self.noise_gen.get_state(),
+            "burst_done": self.burst_done,
         }
 
     def _load_extra_state(self, ck: dict[str, Any]) -> None:
         self.agent.load_state_dict(ck["agent"])
         self.rl_buffer.load_state_dict(ck["rl_buffer"])
+        self.intervention_buffer.load_state_dict(ck["intervention_buffer"])
         self.demo_buffer.rng.bit_generator.state = ck["demo_rng"]  # its rows come from the journal
         self.sft_optimizer.load_state_dict(ck["sft_optimizer"])
         self.noise_gen.set_state(ck["noise_gen"])
+        self.burst_done = bool(ck["burst_done"])
         # Corrections completed after the checkpoint are in the journal: keep them, and give them
-        # to the RL buffer too, with their exact noise recomputed from the stored action a_h.
+        # to the RL buffers too, with their RL noise (the exact inverse, recomputed from the stored
+        # a_h; for the tied parametrisation the stored in-bound row itself).
         lo, hi = self.state.demo_rows, len(self.demo_buffer)
         if hi > lo and self.cfg.supervision != "direct":
             rows = {k: self.demo_buffer.data[k][lo:hi].copy() for k in self.rl_buffer.spec}
-            state = self.steered.policy.state_normalizer.unnormalize(torch.as_tensor(rows["obs/state"]))
-            cond = self.steered.decoder.encode({"state": state})
-            res = self.steered.invert(
-                self.demo_buffer.data["action_h"][lo:hi],
-                cond,
-                method=self.cfg.supervision,
-                iters=self.cfg.inversion_iters,
-            )
-            rows["z"] = res.noise.float().numpy()
+            if self.steered.noise_param == "full":
+                state = self.steered.policy.state_normalizer.unnormalize(torch.as_tensor(rows["obs/state"]))
+                cond = self.steered.decoder.encode({"state": state})
+                res = self.steered.invert(
+                    self.demo_buffer.data["action_h"][lo:hi],
+                    cond,
+                    method=self.cfg.supervision,
+                    iters=self.cfg.inversion_iters,
+                )
+                rows["z"] = res.noise.float().numpy()
             self.rl_buffer.add_rows(rows)
+            self.intervention_buffer.add_rows(rows)
 
     # ------------------------------------------------------------------ learning
     def _sft_step(self) -> None:
@@ -108,18 +119,68 @@ class Adaptation(RunBase):
                 )
             )
 
+    def _rl_step(self) -> None:
+        """One SAC update on a batch of the RL buffer, ``intervention_batch_fraction`` of it from
+        the corrected transitions (UniSteer; DSRL has none)."""
+        frac = self.cfg.intervention_batch_fraction if self.cfg.uses_human else 0.0
+        batch = sample_mixed(self.rl_buffer, self.intervention_buffer, self.agent.cfg.batch_size, frac)
+        self.accumulate(self.agent.update(batch))
+
     def _update(self) -> None:
         cfg = self.cfg
+        utd = self.agent.cfg.utd_ratio
         do_sft = cfg.uses_human and cfg.schedule != "rl_only" and len(self.demo_buffer) > 0
         do_rl = not (cfg.uses_human and cfg.schedule == "sft_only")
-        for i in range(max(cfg.utd_ratio, cfg.sft_updates_per_chunk)):
+        for i in range(max(utd, cfg.sft_updates_per_chunk)):
             sft_now = do_sft and i < cfg.sft_updates_per_chunk
             if sft_now and cfg.schedule != "rl_then_sft":
                 self._sft_step()
-            if do_rl and i < cfg.utd_ratio:
-                self.accumulate(self.agent.update(self.rl_buffer.sample(self.agent.cfg.batch_size)))
+            if do_rl and i < utd:
+                self._rl_step()
             if sft_now and cfg.schedule == "rl_then_sft":
                 self._sft_step()
+
+    def _burst(self, bar: tqdm) -> None:
+        """``burst_updates`` SAC updates once the warm-up episodes are in (dsrl_pi0's 5 000)."""
+        self.burst_done = True
+        if self.cfg.burst_updates == 0 or len(self.rl_buffer) == 0 or self.cfg.schedule == "sft_only":
+            return
+        bar.set_postfix_str(f"burst of {self.cfg.burst_updates} updates")
+        for _ in range(self.cfg.burst_updates):
+            self._rl_step()
+        bar.set_postfix_str("")
+
+    def _chunk_reward(self, reward: float, terminated: bool) -> float:
+        """The learner's reward for one executed chunk (``reward`` convention of the config)."""
+        if self.cfg.reward == "minus_one":
+            return 0.0 if terminated else -1.0
+        return float(reward)
+
+    def _log_value_fit(self, rows: list[tuple[dict[str, np.ndarray], torch.Tensor, float]],
+                       *, terminated: bool) -> None:
+        """Q against the Monte-Carlo return over one episode's stored transitions.
+
+        ``rows``: ``(actor_obs, z, reward)`` per chunk. The discounted return is cut at the episode
+        end (exact for a success or failure ending, a lower estimate under a time limit, where Q
+        bootstraps); ``diag/q_episode`` is the reduced critic at the stored ``(s, z)``.
+        """
+        if not rows:
+            return
+        gamma = self.agent.cfg.gamma
+        returns, g = [], 0.0
+        for _, _, r in reversed(rows):
+            g = r + gamma * g
+            returns.append(g)
+        returns.reverse()
+        with torch.no_grad():
+            obs = {"state": torch.as_tensor(np.stack([o["state"] for o, _, _ in rows]))}
+            z = torch.stack([zz for _, zz, _ in rows]).float()
+            q = reduce_ensemble(self.agent.critic(self.agent.encoder(obs), z), self.agent.cfg.critic_reduction)
+        self.accumulate({
+            "diag/q_episode": float(q.mean()),
+            "diag/mc_return": float(np.mean(returns)),
+            "diag/mc_return_terminal": float(terminated),
+        })
 
     # ------------------------------------------------------------------ acting
     def _actor_batch(self, actor_obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -128,11 +189,12 @@ class Adaptation(RunBase):
     def _invert(
         self, chunk: np.ndarray, cond: torch.Tensor, rs: RoundStats
     ) -> tuple[torch.Tensor, torch.Tensor, float]:
-        """Noise for a correction ``chunk: (H, 7)``: ``(exact hat z_h, SFT target, its action MSE)``.
+        """Noise for a correction ``chunk: (H, 7)``: ``(RL noise, SFT target, its action MSE)``.
 
-        The exact inverse goes to the RL buffer (it is the noise that decodes to the executed
-        action); the SFT target is the exact inverse brought inside the actor's bound
-        (``target_handling``). Diagnostics of both are recorded in ``rs``.
+        Full parametrisation: the exact inverse goes to the RL buffer (it is the noise that
+        decodes to the executed action); the SFT target is the exact inverse brought inside the
+        actor's bound (``target_handling``). Tied: both are the best in-bound row ``(1, A)``.
+        Diagnostics are recorded in ``rs``.
         """
         cfg = self.cfg
         b = cfg.noise_bound
@@ -146,13 +208,16 @@ class Adaptation(RunBase):
             project_steps=cfg.project_steps if cfg.target_handling == "project" else 0,
         )
         res, handled, handled_mse = out.inversion, out.handled, out.handled_mse
+        # The RL noise decodes to the executed action: the exact inverse; a tied row cannot be
+        # exact, so the tied parametrisation stores its best in-bound row (handled).
+        z_rl = res.noise if self.steered.noise_param == "full" else handled
         rs.project_seconds.append(out.project_seconds)
         rs.inversion_seconds.append(res.seconds)
         rs.inversion_mse.append(float(res.recon_mse[0]))
         rs.handled_mse.append(float(handled_mse[0]))
         rs.beyond_bound.append(float(res.fraction_beyond(b)[0]))
         rs.noise_rms.append(float(res.noise_rms[0]))
-        return res.noise[0].float(), handled[0].float(), float(handled_mse[0])
+        return z_rl[0].float(), handled[0].float(), float(handled_mse[0])
 
     def _episode(self, rs: RoundStats, *, pure: bool, bar: tqdm) -> None:
         cfg, st = self.cfg, self.state
@@ -162,11 +227,12 @@ class Adaptation(RunBase):
         warm = st.episodes < cfg.warmup_episodes
         human_chunks = policy_chunks = 0
         prev_human = False
+        stored: list[tuple[dict[str, np.ndarray], torch.Tensor, float]] = []
         while True:
             actor_obs = self.steered.actor_obs(obs)
             cond = self.steered.encode(obs)
-            if warm:
-                z = torch.randn((1, *self.steered.noise_shape), generator=self.noise_gen)
+            if warm:  # the base policy's N(0, I), in the actor's parametrisation
+                z = torch.randn((1, *self.steered.actor_noise_shape), generator=self.noise_gen)
             else:
                 z = self.agent.act(self._actor_batch(actor_obs))
             proposed = self.steered.decode(z, cond)[0]
@@ -175,7 +241,7 @@ class Adaptation(RunBase):
             if corrected:
                 chunk = decision.chunk
                 if cfg.supervision == "direct":  # no noise target at all (Table 2's third row)
-                    z_store, sft_target, err = None, torch.zeros(self.steered.noise_shape), NO_INVERSION
+                    z_store, sft_target, err = None, torch.zeros(self.steered.actor_noise_shape), NO_INVERSION
                 else:
                     z_store, sft_target, err = self._invert(chunk, cond, rs)
                 rs.interventions += int(not prev_human)
@@ -184,13 +250,17 @@ class Adaptation(RunBase):
             res = execute_chunk(self.env, chunk[: self.steered.execute_steps])
             next_actor_obs = self.steered.actor_obs(res.obs)
             transition = dict(terminated=res.terminated, truncated=res.truncated)
+            reward = self._chunk_reward(res.reward, res.terminated)
             if z_store is not None:
-                self.rl_buffer.add(actor_obs, z_store, res.reward, next_actor_obs, **transition)
+                self.rl_buffer.add(actor_obs, z_store, reward, next_actor_obs, **transition)
+                stored.append((actor_obs, z_store, reward))
+                if corrected:
+                    self.intervention_buffer.add(actor_obs, z_store, reward, next_actor_obs, **transition)
             if corrected:
                 self.demo_buffer.add(
                     actor_obs,
                     sft_target,
-                    res.reward,
+                    reward,
                     next_actor_obs,
                     **transition,
                     action_h=chunk.astype(np.float32),
@@ -211,7 +281,13 @@ class Adaptation(RunBase):
             if res.terminated or res.truncated:
                 break
         st.episodes += 1
-        rs.end_episode(success=res.terminated, human_chunks=human_chunks, policy_chunks=policy_chunks)
+        if not warm:
+            self._log_value_fit(stored, terminated=res.terminated)
+        if st.episodes >= cfg.warmup_episodes and not self.burst_done:
+            self._burst(bar)
+        rs.end_episode(
+            success=res.terminated, human_chunks=human_chunks, policy_chunks=policy_chunks, pure=pure
+        )
 
     # ------------------------------------------------------------------ rounds
     def _play_round(self, rs: RoundStats, bar: tqdm) -> None:
@@ -220,11 +296,10 @@ class Adaptation(RunBase):
                 break
             self._episode(rs, pure=self.human is not None and e < self.cfg.pure_human_per_round, bar=bar)
 
-    def eval_agent(self) -> SteeredAgent:
-        """The current adapted policy as an evaluation agent (deterministic actor output)."""
-        agent = self.agent
+    def eval_agent(self, mode: str) -> SteeredAgent:
+        """The current noise actor steering the frozen policy: its mean ``b * tanh(mu(s))``
+        (``mode``) or a seeded sample ``z ~ psi(.|s)`` (``sample``); see
+        :mod:`unisteer.adapt.evaluation`."""
+        from unisteer.adapt.evaluation import actor_agent
 
-        def noise_fn(actor_obs: dict[str, np.ndarray]) -> torch.Tensor:
-            return agent.act(self._actor_batch(actor_obs), deterministic=True)
-
-        return SteeredAgent(self.steered, noise_fn)
+        return actor_agent(self.steered, self.agent, mode, self._actor_batch)

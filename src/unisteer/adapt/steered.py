@@ -20,11 +20,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from unisteer.flow import FlowDecoder, InversionResult, invert, project_to_bound
+from unisteer.flow import FlowDecoder, InversionResult, fit_tied_noise, invert, project_to_bound
 from unisteer.policies import FlowMatchingPolicy
 
 NoiseFn = Callable[[Mapping[str, np.ndarray]], torch.Tensor]
-"""``noise_fn(actor_obs) -> z: (1, H, A)`` for one observation."""
+"""``noise_fn(actor_obs) -> z: (1, R, A)`` for one observation (``R = H`` full, ``R = 1`` tied)."""
+
+NOISE_PARAMS = ("full", "tied")
+"""How the noise actor's output maps onto the decoder's ``(H, A)`` initial noise: ``full`` (one
+entry per noise entry, ``H * A`` dims; ajwagen/dsrl) or ``tied`` (one ``A``-row repeated over the
+horizon, ``A`` dims; dsrl_pi0's ``np.repeat(noise[-1:], ...)``)."""
 
 
 @dataclass
@@ -33,7 +38,8 @@ class BoundedTarget:
 
     Attributes:
         inversion: the exact inverse (any magnitude) with its diagnostics, batch ``B``.
-        handled: ``(B, H, A)`` the target inside ``+- clip * b``.
+        handled: ``(B, R, A)`` the target inside ``+- clip * b`` in the actor's parametrisation
+            (``R = H`` full; ``R = 1`` tied: the best in-bound row, see ``fit_tied_noise``).
         handled_mse: ``(B,)`` ``mean((G(s, handled) - a_h)^2)``, normalised action units.
         project_seconds: wall time of bringing the targets inside the bound.
     """
@@ -51,9 +57,16 @@ class SteeredPolicy:
         policy: the pretrained policy; it is put in eval mode and its parameters frozen.
         execute_steps: how many actions of each decoded ``H``-step chunk are executed open loop
             before the policy observes again (default: all ``H``).
+        noise_param: ``full`` or ``tied`` (:data:`NOISE_PARAMS`): the shape of the noise the actor
+            chooses, :attr:`actor_noise_shape`; :meth:`decode` accepts both.
     """
 
-    def __init__(self, policy: FlowMatchingPolicy, *, execute_steps: int | None = None) -> None:
+    def __init__(
+        self, policy: FlowMatchingPolicy, *, execute_steps: int | None = None, noise_param: str = "full"
+    ) -> None:
+        if noise_param not in NOISE_PARAMS:
+            raise ValueError(f"noise_param must be one of {NOISE_PARAMS}, got {noise_param!r}")
+        self.noise_param = noise_param
         self.policy = policy.eval().requires_grad_(False)
         self.decoder: FlowDecoder = policy.decoder()
         c = policy.config
@@ -64,7 +77,19 @@ class SteeredPolicy:
 
     @property
     def noise_shape(self) -> tuple[int, int]:
+        """``(H, A)``: the decoder's initial noise."""
         return (self.horizon, self.action_dim)
+
+    @property
+    def actor_noise_shape(self) -> tuple[int, int]:
+        """``(R, A)``: what the noise actor outputs (``R = H`` full, ``R = 1`` tied)."""
+        return (1, self.action_dim) if self.noise_param == "tied" else self.noise_shape
+
+    def expand(self, z: torch.Tensor) -> torch.Tensor:
+        """``(B, R, A)`` actor noise -> ``(B, H, A)`` decoder noise (a tied row is repeated)."""
+        if z.ndim != 3 or z.shape[2] != self.action_dim or z.shape[1] not in (1, self.horizon):
+            raise ValueError(f"noise must be (B, 1 or {self.horizon}, {self.action_dim}), got {tuple(z.shape)}")
+        return z.expand(-1, self.horizon, -1) if z.shape[1] != self.horizon else z
 
     def _state(self, obs: Mapping[str, Any]) -> torch.Tensor:
         state = torch.as_tensor(np.asarray(obs["state"], np.float32))
@@ -82,9 +107,10 @@ class SteeredPolicy:
         return self.decoder.encode({k: np.asarray(v)[None] if unbatched else v for k, v in obs.items()})
 
     def decode(self, z: torch.Tensor, cond: torch.Tensor) -> np.ndarray:
-        """``z: (B, H, A)`` normalised noise -> ``(B, H, 7)`` float64 chunks in environment units."""
+        """``z: (B, H, A)`` (or a tied ``(B, 1, A)``) normalised noise -> ``(B, H, 7)`` float64 chunks in
+        environment units."""
         with torch.no_grad():
-            x = self.decoder.decode(z.to(self.policy.dtype), cond)
+            x = self.decoder.decode(self.expand(z).to(self.policy.dtype), cond)
             return self.policy.unnormalize_actions(x).double().numpy()
 
     def normalize_chunk(self, chunk: np.ndarray) -> torch.Tensor:
@@ -113,14 +139,15 @@ class SteeredPolicy:
         """Invert an environment-unit chunk ``(B, H, 7)`` and bring the noise inside ``|z| <= clip * b``.
 
         ``project_steps = 0`` clamps; otherwise :func:`~unisteer.flow.project_to_bound` searches
-        the box for the noise that best reproduces the chunk through the decoder.
+        the box for the noise that best reproduces the chunk through the decoder. With the tied
+        parametrisation the target is the best in-bound row (:func:`~unisteer.flow.fit_tied_noise`,
+        ``project_steps`` Adam steps from the exact inverse's row mean).
         """
         res = self.invert(chunk, cond, method=method, iters=iters)
         target = self.normalize_chunk(chunk)
         start = time.perf_counter()
-        handled, handled_mse = project_to_bound(
-            self.decoder, res.noise, target, cond, bound, clip=clip, steps=project_steps
-        )
+        handle = fit_tied_noise if self.noise_param == "tied" else project_to_bound
+        handled, handled_mse = handle(self.decoder, res.noise, target, cond, bound, clip=clip, steps=project_steps)
         return BoundedTarget(res, handled, handled_mse, time.perf_counter() - start)
 
 
@@ -142,7 +169,7 @@ class SteeredAgent:
     def act_chunk(self, obs: Mapping[str, np.ndarray], env: Any) -> np.ndarray:  # noqa: ARG002
         cond = self.steered.encode(obs)
         if self.noise_fn is None:
-            z = torch.randn((1, *self.steered.noise_shape), generator=self.generator)
+            z = torch.randn((1, *self.steered.noise_shape), generator=self.generator)  # N(0, I) over H x A
         else:
             z = self.noise_fn(self.steered.actor_obs(obs))
         return self.steered.decode(z, cond)[0, : self.steered.execute_steps]

@@ -86,7 +86,7 @@ def direct_update(
     with torch.no_grad():
         cond = steered.decoder.encode({"state": state})
         target = policy.normalize_actions(batch["action_h"].to(policy.dtype))
-    z = _actor_mean(agent, batch["obs"]).to(policy.dtype)
+    z = steered.expand(_actor_mean(agent, batch["obs"])).to(policy.dtype)
     loss = (steered.decoder.decode(z, cond, grad=True) - target).pow(2).mean()
     optimizer.zero_grad(set_to_none=True)
     loss.backward()

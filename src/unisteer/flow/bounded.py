@@ -4,7 +4,8 @@ The noise actor outputs ``z = b * tanh(u)``, so ``|z| < b``; an inverted target 
 beyond ``b`` (a correction the policy would never make often inverts to a large noise). Clamping
 it changes the decoded action. :func:`project_to_bound` instead searches the box for the noise
 that best reproduces the action: Adam on ``u`` with ``z = b * tanh(u)``, started from the clamped
-target, minimising ``mean((G(s, z) - a)**2)`` through the frozen decoder.
+target, minimising ``mean((G(s, z) - a)**2)`` through the frozen decoder. :func:`fit_tied_noise`
+does the same search for the tied parametrisation (one noise row repeated over the horizon).
 """
 
 from __future__ import annotations
@@ -15,6 +16,46 @@ import torch
 
 from unisteer.flow.batching import index_cond
 from unisteer.flow.decoder import FlowDecoder
+
+
+def _search_box(
+    decoder: FlowDecoder,
+    z0: torch.Tensor,
+    actions: torch.Tensor,
+    cond: Any,
+    lim: float,
+    *,
+    steps: int,
+    lr: float,
+) -> torch.Tensor:
+    """Adam on ``u`` with ``z = lim * tanh(u)`` from ``z0: (B, R, A)`` (``|z0| <= lim``), minimising
+    ``mean((G(s, expand(z)) - a)**2)`` where ``expand`` repeats a single row (``R = 1``) over the
+    horizon; returns the best ``z: (B, R, A)`` seen (never worse than ``z0``)."""
+    horizon = actions.shape[1]
+
+    def expand(z: torch.Tensor) -> torch.Tensor:
+        return z if z.shape[1] == horizon else z.expand(-1, horizon, -1)
+
+    u = torch.atanh(z0 / lim * 0.999).detach().requires_grad_(True)
+    opt = torch.optim.Adam([u], lr=lr)
+    best = z0.clone()
+    best_err = torch.full((z0.shape[0],), float("inf"), dtype=z0.dtype, device=z0.device)
+    for _ in range(steps + 1):
+        zu = lim * torch.tanh(u)
+        err = (decoder.decode(expand(zu), cond, grad=True) - actions).pow(2).flatten(1).mean(1)
+        better = err.detach() < best_err
+        best = torch.where(better[:, None, None], zu.detach(), best)
+        best_err = torch.where(better, err.detach(), best_err)
+        opt.zero_grad(set_to_none=True)
+        err.sum().backward()
+        opt.step()
+    return best
+
+
+def _check_box(bound: float, clip: float) -> float:
+    if not bound > 0 or not 0 < clip <= 1:
+        raise ValueError(f"need bound > 0 and 0 < clip <= 1, got {bound}, {clip}")
+    return clip * bound
 
 
 def project_to_bound(
@@ -37,31 +78,48 @@ def project_to_bound(
         steps: Adam steps (0 returns the clamped targets); rows already inside the box are kept
             as they are.
     """
-    if not bound > 0 or not 0 < clip <= 1:
-        raise ValueError(f"need bound > 0 and 0 < clip <= 1, got {bound}, {clip}")
-    lim = clip * bound
+    lim = _check_box(bound, clip)
     inside = (noise.abs() <= lim).flatten(1).all(1)
     z = noise.clamp(-lim, lim)
     if steps > 0 and not bool(inside.all()):
         idx = (~inside).nonzero().flatten()
         sub_cond = cond if idx.numel() == noise.shape[0] else index_cond(cond, idx)
-        u = torch.atanh(z[idx] / lim * 0.999).detach().requires_grad_(True)
-        opt = torch.optim.Adam([u], lr=lr)
-        target = actions[idx]
-        best = z[idx].clone()
-        best_err = torch.full((idx.numel(),), float("inf"), dtype=noise.dtype, device=noise.device)
-        for _ in range(steps + 1):
-            zu = lim * torch.tanh(u)
-            err = (decoder.decode(zu, sub_cond, grad=True) - target).pow(2).flatten(1).mean(1)
-            better = err.detach() < best_err
-            best = torch.where(better[:, None, None], zu.detach(), best)
-            best_err = torch.where(better, err.detach(), best_err)
-            opt.zero_grad(set_to_none=True)
-            err.sum().backward()
-            opt.step()
         z = z.clone()
-        z[idx] = best
+        z[idx] = _search_box(decoder, z[idx], actions[idx], sub_cond, lim, steps=steps, lr=lr)
     with torch.no_grad():
         mse = (decoder.decode(z, cond) - actions).pow(2).flatten(1).mean(1)
     return z.detach(), mse
 
+
+def fit_tied_noise(
+    decoder: FlowDecoder,
+    noise: torch.Tensor,
+    actions: torch.Tensor,
+    cond: Any,
+    bound: float,
+    *,
+    clip: float = 0.98,
+    steps: int = 50,
+    lr: float = 0.05,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The single noise row that, repeated over the horizon, best reproduces each correction.
+
+    The tied parametrisation (dsrl_pi0's) gives the actor one ``A``-row ``r`` and decodes
+    ``G(s, [r; r; ...; r])``. No row reproduces a general chunk exactly, so this is a search: Adam
+    inside ``|r| <= clip * bound``, started from the row-mean of the exact inverse (clamped).
+
+    Args:
+        noise: ``(B, H, A)`` exact inverses of the corrections (the starting point).
+        actions: ``(B, H, A)`` the corrections (decoder units).
+        bound, clip, steps, lr: as :func:`project_to_bound` (``steps = 0`` returns the start).
+    Returns:
+        ``(rows (B, 1, A), mse (B,))``: the rows and ``mean((G(s, repeat(r)) - a)**2)``, the
+        reconstruction error the tied parametrisation leaves.
+    """
+    lim = _check_box(bound, clip)
+    z = noise.mean(dim=1, keepdim=True).clamp(-lim, lim)
+    if steps > 0:
+        z = _search_box(decoder, z, actions, cond, lim, steps=steps, lr=lr)
+    with torch.no_grad():
+        mse = (decoder.decode(z.expand(-1, actions.shape[1], -1), cond) - actions).pow(2).flatten(1).mean(1)
+    return z.detach(), mse

@@ -14,7 +14,7 @@ The pieces (``NoiseActor``, ``EnsembleCritic``, ``update_critic`` / ``update_act
 
 from unisteer.rl.actor import ActorOutput, NoiseActor
 from unisteer.rl.agent import SACAgent
-from unisteer.rl.buffer import DemoBuffer, ReplayBuffer
+from unisteer.rl.buffer import DemoBuffer, ReplayBuffer, sample_mixed
 from unisteer.rl.config import SACConfig
 from unisteer.rl.critic import EnsembleCritic, reduce_ensemble
 from unisteer.rl.encoders import ImageStateEncoder, StateEncoder
@@ -25,5 +25,5 @@ from unisteer.rl.sac import soft_update, td_target, update_actor, update_critic,
 __all__ = [
     "ActorOutput", "DemoBuffer", "EnsembleCritic", "ImageStateEncoder", "JournalError", "NoiseActor",
     "ReplayBuffer", "SACAgent", "SACConfig", "StateEncoder", "available_presets", "get_preset",
-    "reduce_ensemble", "soft_update", "td_target", "update_actor", "update_critic", "update_temperature",
+    "reduce_ensemble", "sample_mixed", "soft_update", "td_target", "update_actor", "update_critic", "update_temperature",
 ]

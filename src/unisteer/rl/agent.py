@@ -65,6 +65,7 @@ class SACAgent:
         self.device = torch.device(device)
         self.noise_shape = (int(noise_shape[0]), int(noise_shape[1]))
         noise_dim = self.noise_shape[0] * self.noise_shape[1]
+        self.target_entropy = cfg.resolved_target_entropy(noise_dim)
         feat = int(encoder.out_dim)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
@@ -160,7 +161,7 @@ class SACAgent:
         if cfg.learn_temperature:
             metrics.update(update_temperature(
                 log_alpha=self.log_alpha, optimizer=self.temperature_optimizer,
-                log_prob=log_prob, target_entropy=cfg.target_entropy,
+                log_prob=log_prob, target_entropy=self.target_entropy,
             ))
         else:
             metrics["train/alpha"] = alpha

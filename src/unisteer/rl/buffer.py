@@ -226,7 +226,9 @@ class ReplayBuffer:
         if kind is None or not issubclass(kind, cls):
             raise TypeError(f"saved buffer is a {header['kind']}, cannot load it as {cls.__name__}")
         if kind is DemoBuffer:
-            return DemoBuffer(capacity, dec(header["obs_spec"]), tuple(header["noise_shape"]), **kwargs)
+            chunk_shape = dec(header["extra_spec"])["action_h"][0]
+            return DemoBuffer(capacity, dec(header["obs_spec"]), tuple(header["noise_shape"]),
+                              chunk_shape=chunk_shape, **kwargs)
         return kind(capacity, dec(header["obs_spec"]), tuple(header["noise_shape"]),
                     extra_spec=dec(header["extra_spec"]), **kwargs)
 
@@ -253,12 +255,44 @@ class ReplayBuffer:
 class DemoBuffer(ReplayBuffer):
     """The UniSteer demo buffer: RL rows plus the human chunk and the inversion diagnostic.
 
-    Extra fields: ``action_h: (H, A) float32`` (the executed correction a^h) and
-    ``inversion_error: () float32`` (e.g. ``||G(s, hat z_h) - a^h||^2 / (H*A)``); ``z`` holds hat z_h.
+    Extra fields: ``action_h: chunk_shape float32`` (the executed correction a^h, ``(H, A)``) and
+    ``inversion_error: () float32`` (e.g. ``||G(s, hat z_h) - a^h||^2 / (H*A)``); ``z`` holds hat z_h
+    in the actor's noise parametrisation (``(H, A)`` full, ``(1, A)`` tied), so ``chunk_shape``
+    defaults to ``noise_shape`` but may differ.
     """
 
     def __init__(
-        self, capacity: int, obs_spec: FieldSpec, noise_shape: tuple[int, int] = (16, 7), **kwargs: Any
+        self,
+        capacity: int,
+        obs_spec: FieldSpec,
+        noise_shape: tuple[int, int] = (16, 7),
+        *,
+        chunk_shape: tuple[int, int] | None = None,
+        **kwargs: Any,
     ) -> None:
-        extra = {"action_h": (tuple(noise_shape), np.float32), "inversion_error": ((), np.float32)}
+        chunk = tuple(int(d) for d in (chunk_shape if chunk_shape is not None else noise_shape))
+        extra = {"action_h": (chunk, np.float32), "inversion_error": ((), np.float32)}
         super().__init__(capacity, obs_spec, noise_shape, extra_spec=extra, **kwargs)
+
+
+def sample_mixed(
+    online: ReplayBuffer, offline: ReplayBuffer, batch_size: int, offline_fraction: float
+) -> dict[str, Any]:
+    """A batch with ``round(batch_size * offline_fraction)`` rows from ``offline`` and the rest from
+    ``online`` (RLPD's and HIL-SERL's symmetric sampling at 0.5); all from ``online`` while
+    ``offline`` is empty or the fraction is 0. Only the fields both buffers have are returned."""
+    if not 0.0 <= offline_fraction <= 1.0:
+        raise ValueError(f"offline_fraction must be in [0, 1], got {offline_fraction}")
+    n_off = int(round(batch_size * offline_fraction)) if len(offline) > 0 else 0
+    if n_off == 0:
+        return online.sample(batch_size)
+    if n_off == batch_size:
+        return offline.sample(batch_size)
+    a, b = online.sample(batch_size - n_off), offline.sample(n_off)
+
+    def cat(x: Any, y: Any) -> Any:
+        if isinstance(x, dict):
+            return {k: cat(x[k], y[k]) for k in x if k in y}
+        return torch.cat([x, y], dim=0)
+
+    return {k: cat(a[k], b[k]) for k in a if k in b}

@@ -45,13 +45,21 @@ class SACConfig:
     init_temperature: float = 1.0
     """Initial alpha (paper: 1.0); log(alpha) is learned."""
     target_entropy: float = 0.0
-    """Target entropy of psi(z|s) in nats for the whole H x A noise (paper: 0.0)."""
+    """Target entropy of psi(z|s) in nats for the whole noise (paper, dsrl_pi0 on Aloha and the
+    real robot, ajwagen/dsrl: 0.0). Ignored when ``target_entropy_per_dim`` is set."""
+    target_entropy_per_dim: float | None = None
+    """If set, the target entropy is this many nats per noise dimension, ``D * value`` (SAC's usual
+    ``-dim``-style target; dsrl_pi0 on Libero uses ``-dim / 2``, i.e. ``-0.5``)."""
     learn_temperature: bool = True
     """If False, alpha stays at ``init_temperature``."""
     backup_entropy: bool = True
-    """Subtract ``alpha * log psi(z'|s')`` inside the TD target (soft backup)."""
+    """Subtract ``alpha * log psi(z'|s')`` inside the TD target (soft backup, SAC's and SB3's, so
+    ajwagen/dsrl's). dsrl_pi0 (its default, never overridden), HIL-SERL and RLPD's sparse-reward
+    configs use the hard backup (False): with a 0/1 reward and ~100 noise dimensions the entropy
+    bonus otherwise dominates every target (docs/rl.md)."""
     utd_ratio: int = 1
-    """Gradient updates per environment (chunk) step; used by the adaptation loop."""
+    """Gradient updates per environment (chunk) step; used by the adaptation loop (dsrl_pi0: 20 in
+    sim, 30 on the robot; ajwagen/dsrl 20; RLPD 20)."""
     log_std_min: float = -20.0
     """Lower clamp of the actor's log sigma (paper: -20)."""
     log_std_max: float = 2.0
@@ -89,8 +97,16 @@ class SACConfig:
             raise ValueError(f"critic_reduction must be 'min' or 'mean', got {self.critic_reduction!r}")
         if not math.isfinite(self.target_entropy):
             raise ValueError(f"target_entropy must be finite, got {self.target_entropy}")
+        if self.target_entropy_per_dim is not None and not math.isfinite(self.target_entropy_per_dim):
+            raise ValueError(f"target_entropy_per_dim must be finite or None, got {self.target_entropy_per_dim}")
         if not self.log_std_min < self.log_std_max:
             raise ValueError(f"need log_std_min < log_std_max, got {self.log_std_min}, {self.log_std_max}")
+
+    def resolved_target_entropy(self, noise_dim: int) -> float:
+        """The target entropy in nats for a noise of ``noise_dim`` entries (see the two fields)."""
+        if self.target_entropy_per_dim is not None:
+            return float(self.target_entropy_per_dim) * int(noise_dim)
+        return float(self.target_entropy)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-Python view (tuples become lists) for JSON / checkpoints."""
