@@ -20,7 +20,17 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 from unisteer.envs.base import ACTION_DIM, PROPRIO_DIM, GripperTaskEnv, TaskConfig  # noqa: E402
 from unisteer.envs.chunking import ChunkResult, execute_chunk  # noqa: E402
-from unisteer.envs.layouts import ID, OOD, EvalProtocol, Placement, Region, Trial  # noqa: E402
+from unisteer.envs.layouts import (  # noqa: E402
+    ID,
+    OOD,
+    TRIAL_BLOCK,
+    EvalProtocol,
+    Placement,
+    Region,
+    Trial,
+    check_trials,
+    jitter_placement,
+)
 from unisteer.envs.registry import GYM_IDS, TASKS, make, register_gymnasium, task_class  # noqa: E402
 from unisteer.envs.shift import ShiftSpec  # noqa: E402
 
@@ -33,6 +43,7 @@ __all__ = [
     "OOD",
     "PROPRIO_DIM",
     "TASKS",
+    "TRIAL_BLOCK",
     "ChunkResult",
     "EvalProtocol",
     "GripperTaskEnv",
@@ -41,7 +52,9 @@ __all__ = [
     "ShiftSpec",
     "TaskConfig",
     "Trial",
+    "check_trials",
     "execute_chunk",
+    "jitter_placement",
     "make",
     "register_gymnasium",
     "task_class",

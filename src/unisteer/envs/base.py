@@ -61,6 +61,9 @@ class TaskConfig:
         shift: the task's deployment shift at magnitude 1.
         home_pos: TCP position at reset (m).
         settle_steps: physics steps simulated after placing the objects, before the first action.
+        action_noise: std (m) of Gaussian noise added to every executed position target, drawn
+            from the environment's RNG (seeded by ``reset(seed=...)``); 0 (default, training)
+            draws nothing. The evaluation protocol sets it (``EvalProtocol.action_noise``).
     """
 
     episode_seconds: float = 10.0
@@ -76,6 +79,7 @@ class TaskConfig:
     shift: ShiftSpec = field(default_factory=ShiftSpec)
     home_pos: tuple[float, float, float] = (0.0, -0.05, 0.22)
     settle_steps: int = 30
+    action_noise: float = 0.0
 
     def __post_init__(self) -> None:
         positive = ("episode_seconds", "control_hz", "n_substeps", "max_lin_speed", "max_ang_speed")
@@ -89,8 +93,8 @@ class TaskConfig:
             raise ValueError("workspace_low/high must be 3-vectors with low < high")
         if not np.all((lo <= np.asarray(self.home_pos)) & (np.asarray(self.home_pos) <= hi)):
             raise ValueError("home_pos must lie inside the workspace")
-        if self.shift_scale < 0 or self.success_hold_s < 0 or self.settle_steps < 0:
-            raise ValueError("shift_scale, success_hold_s and settle_steps must be >= 0")
+        if self.shift_scale < 0 or self.success_hold_s < 0 or self.settle_steps < 0 or self.action_noise < 0:
+            raise ValueError("shift_scale, success_hold_s, settle_steps and action_noise must be >= 0")
         if not 0 < self.rot_limit <= np.pi:
             raise ValueError("rot_limit must be in (0, pi]")
 
@@ -358,6 +362,9 @@ class GripperTaskEnv(gymnasium.Env):
         """:meth:`step` without building the observation (no rendering). Used by chunk execution."""
         target, clipped = self.validate_action(action)
         cfg = self.config
+        if cfg.action_noise > 0:  # seeded actuation noise (evaluation); clipped to the workspace
+            noise = self.np_random.normal(0.0, cfg.action_noise, 3)
+            target[:3] = np.clip(target[:3] + noise, self._lo, self._hi)
         n = cfg.n_substeps
         period = 1.0 / cfg.control_hz
         p0 = self.data.mocap_pos[self._mocap].copy()
@@ -472,9 +479,15 @@ class GripperTaskEnv(gymnasium.Env):
         self._success = snap.counters["success"]
 
     @classmethod
-    def eval_trials(cls, *, seed: int = 0) -> list[Trial]:
-        """The task's fixed evaluation trials (20 for every task; see :mod:`unisteer.envs.layouts`)."""
-        return cls.protocol.trials(cls.id_region, cls.ood_region, seed=seed)
+    def eval_protocol(cls, n_trials: int | None = None) -> EvalProtocol:
+        """The task's protocol, scaled to ``n_trials`` (None: its own 20; else a multiple of them)."""
+        return cls.protocol if n_trials is None else cls.protocol.with_trials(n_trials)
+
+    @classmethod
+    def eval_trials(cls, *, seed: int = 0, n_trials: int | None = None) -> list[Trial]:
+        """The task's evaluation trials (20 for every task unless ``n_trials`` says otherwise; see
+        :mod:`unisteer.envs.layouts`), each with its own seeded jitter."""
+        return cls.eval_protocol(n_trials).trials(cls.id_region, cls.ood_region, seed=seed)
 
     @classmethod
     def eval_placements(cls) -> list[tuple[str, Placement]]:

@@ -6,6 +6,17 @@ import argparse
 from pathlib import Path
 
 
+def trials_arg(text: str) -> int:
+    """argparse type of ``--trials``: a positive multiple of 20 (a one-line usage error otherwise)."""
+    from unisteer.envs.layouts import check_trials
+
+    try:
+        return check_trials(int(text))
+    except ValueError:
+        msg = f"must be a positive multiple of 20 (20, 40, ...), got {text!r}"
+        raise argparse.ArgumentTypeError(msg) from None
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``eval`` sub-command."""
     from unisteer.envs.registry import TASKS
@@ -14,7 +25,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "eval",
         help="evaluate a policy with the 20-trial ID/OOD protocol",
         description="Run the paper's protocol (10 fixed placements x 2, 8 ID + 2 OOD; fold_towel: "
-        "20 consecutive trials) under the deployment shift and print the success table.",
+        "20 consecutive trials; every trial with its own seeded jitter and actuation noise) under the "
+        "deployment shift and print the success table with 95%% Wilson intervals.",
     )
     p.add_argument("--task", required=True, choices=sorted(TASKS))
     p.add_argument(
@@ -25,6 +37,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--obs-mode", choices=("state", "image"), default="state")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--trials",
+        type=trials_arg,
+        default=None,
+        metavar="N",
+        help="number of trials, a multiple of 20 (default: the protocol's 20; more repeats of the 10 "
+        "placements, 80/20 ID/OOD; fold_towel: N consecutive trials)",
+    )
     p.add_argument("--no-shift", action="store_true", help="evaluate in demonstration conditions")
     p.add_argument("--shift-scale", type=float, default=None, help="override the task's shift magnitude")
     p.add_argument("--json", action="store_true", help="print the full report as JSON")
@@ -45,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
         obs_mode=args.obs_mode,
         shift=not args.no_shift,
         seed=args.seed,
+        n_trials=args.trials,
         video_dir=args.video,
         progress=not args.no_progress,
         policy_name=args.policy,

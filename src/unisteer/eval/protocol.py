@@ -1,8 +1,13 @@
 """The 20-trial evaluation protocol (paper §5.1) and its report.
 
 Position-based tasks: 10 fixed placements (8 ID, 2 OOD), each run twice; reported as ID (16
-trials), OOD (4) and Overall (20). fold_towel: 20 consecutive trials, Overall only. The trials
-come from the task (``task_class(task).eval_trials(seed=...)``), so this loop has no per-task code.
+trials), OOD (4) and Overall (20). fold_towel: 20 consecutive trials, Overall only. ``n_trials``
+(a multiple of 20) scales the repeats (fold_towel: the trials) with the same 80/20 split. Every
+trial jitters its placement and runs with seeded actuation noise (:mod:`unisteer.envs.layouts`),
+both from the trial's seed, so repeats differ and every agent meets the same perturbations. The
+trials come from the task (``task_class(task).eval_trials(seed=...)``), so this loop has no
+per-task code. Every success fraction is reported with its 95 % Wilson interval
+(:mod:`unisteer.eval.intervals`).
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from tqdm import tqdm
 from unisteer.envs import ID, OOD, execute_chunk, make, task_class
 from unisteer.envs.base import GripperTaskEnv
 from unisteer.envs.layouts import Trial
+from unisteer.eval.intervals import format_interval, wilson
 
 VIDEO_SIZE = 240
 
@@ -93,7 +99,18 @@ class EvalReport:
             }
         return {k: (sum(t.success for t in v), len(v)) for k, v in groups.items()}
 
+    def counts(self) -> dict[str, tuple[int, int] | None]:
+        """``{"id", "ood", "overall"} -> (successes, trials)``; None for a split not reported."""
+        named = {"ID": "id", "OOD": "ood", "Overall": "overall"}
+        out: dict[str, tuple[int, int] | None] = dict.fromkeys(named.values())
+        for split, (ok, n) in self.split_counts().items():
+            out[named[split]] = (ok, n) if n else None
+        return out
+
     def to_dict(self) -> dict[str, Any]:
+        """Fractions (``id`` / ``ood`` / ``overall``), ``counts`` ``[successes, trials]``, 95 %
+        Wilson ``intervals`` ``[lo, hi]`` (None for a split not reported) and every trial."""
+        counts = self.counts()
         return {
             "task": self.task,
             "policy": self.policy,
@@ -102,6 +119,8 @@ class EvalReport:
             "id": self.id,
             "ood": self.ood,
             "overall": self.overall,
+            "counts": {k: None if c is None else list(c) for k, c in counts.items()},
+            "intervals": {k: None if c is None else list(wilson(*c)) for k, c in counts.items()},
             "trials": [asdict(t) for t in self.trials],
         }
 
@@ -109,9 +128,15 @@ class EvalReport:
         return json.dumps(self.to_dict(), **kwargs)
 
     def to_markdown(self) -> str:
-        rows = ["| Task | Policy | Split | Success | Trials |", "|---|---|---|---:|---:|"]
+        rows = [
+            "| Task | Policy | Split | Success | 95% Wilson CI | Trials |",
+            "|---|---|---|---:|---:|---:|",
+        ]
         for split, (ok, n) in self.split_counts().items():
-            rows.append(f"| {self.task} | {self.policy} | {split} | {100 * ok / max(n, 1):.1f}% | {ok}/{n} |")
+            ci = format_interval(ok, n) if n else "–"
+            rows.append(
+                f"| {self.task} | {self.policy} | {split} | {100 * ok / max(n, 1):.1f}% | {ci} | {ok}/{n} |"
+            )
         return "\n".join(rows)
 
 
@@ -123,6 +148,7 @@ def evaluate(
     shift: bool = True,
     seed: int = 0,
     trials: list[Trial] | None = None,
+    n_trials: int | None = None,
     video_dir: str | Path | None = None,
     progress: bool = True,
     policy_name: str = "agent",
@@ -138,14 +164,17 @@ def evaluate(
         shift: evaluate under the deployment shift (the paper's setting; default True).
         seed: trial ``k`` resets with ``seed + k`` (placements are fixed by the task).
         trials: override the protocol's trial list (e.g. a subset, or many random placements).
+        n_trials: run this many protocol trials (a multiple of 20; None = 20); ignored with ``trials``.
         video_dir: if given, write one mp4 of the side camera per trial there.
         progress: show a progress bar.
         policy_name: label for the report.
         image_size: camera resolution in image mode.
-        env_overrides: task config overrides passed to ``make`` (e.g. ``shift_scale=0.5``).
+        env_overrides: task config overrides passed to ``make`` (e.g. ``shift_scale=0.5``);
+            ``action_noise`` defaults to the protocol's (pass 0 to evaluate without it).
     """
     cls = task_class(task)
-    trials = trials if trials is not None else cls.eval_trials(seed=seed)
+    trials = trials if trials is not None else cls.eval_trials(seed=seed, n_trials=n_trials)
+    env_overrides.setdefault("action_noise", cls.protocol.action_noise)
     env = make(task, obs_mode=obs_mode, shift=shift, image_size=image_size, **env_overrides)
     report = EvalReport(task, policy_name, obs_mode, shift, cls.protocol.report_splits)
     out = Path(video_dir) if video_dir is not None else None
