@@ -8,6 +8,7 @@ summary = run.run()
 from unisteer.adapt.agents import register as _register_agents
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.dagger import DAgger
+from unisteer.adapt.hg_dagger import HGDAgger
 from unisteer.adapt.loop import Adaptation
 from unisteer.adapt.pretrain import PretrainSpec, pretrain
 from unisteer.adapt.run import RunBase, policy_fingerprint
@@ -15,7 +16,12 @@ from unisteer.adapt.steered import SteeredAgent, SteeredPolicy
 
 _register_agents()
 
-METHOD_RUNS: dict[str, type[RunBase]] = {"dsrl": Adaptation, "unisteer": Adaptation, "dagger": DAgger}
+METHOD_RUNS: dict[str, type[RunBase]] = {
+    "dsrl": Adaptation,
+    "unisteer": Adaptation,
+    "dagger": DAgger,
+    "hg_dagger": HGDAgger,
+}
 
 
 def make_run(cfg: AdaptConfig, run_dir, **kwargs) -> RunBase:

@@ -134,7 +134,7 @@ def run_ceiling(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from unisteer.adapt.config import AdaptConfig
+    from unisteer.adapt.config import METHODS, AdaptConfig
 
     p = sub.add_parser("pretrain", help="fit the frozen base policy to a task's demonstrations")
     _add_common(p)
@@ -155,9 +155,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force", action="store_true", help="retrain even if a checkpoint exists")
     p.set_defaults(func=run_pretrain)
 
-    a = sub.add_parser("adapt", help="adapt the frozen base policy online (unisteer, dsrl, dagger)")
+    a = sub.add_parser("adapt", help=f"adapt the frozen base policy online ({', '.join(METHODS)})")
     _add_common(a)
-    a.add_argument("--method", choices=("dsrl", "unisteer", "dagger"), default="unisteer")
+    a.add_argument("--method", choices=METHODS, default="unisteer")
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--budget", type=int, default=None, help="interaction budget in env steps")
     a.add_argument(
@@ -165,7 +165,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         action="append",
         metavar="KEY=VALUE",
         help="override an AdaptConfig field (JSON value), e.g. --set noise_bound=2.5 "
-        "--set human.deviation_threshold=0.05",
+        "--set human.off_course_distance=0.08",
     )
     a.add_argument(
         "--out", type=Path, default=None, help="run directory (default runs/adapt/<task>-<method>-seed<seed>)"

@@ -82,17 +82,22 @@ class RoundStats:
     handled_mse: list[float] = field(default_factory=list)
     beyond_bound: list[float] = field(default_factory=list)
     noise_rms: list[float] = field(default_factory=list)
+    takeover_reasons: dict[str, int] = field(default_factory=dict)  # the human's decisions by reason
 
-    def end_episode(self, *, success: bool, human_chunks: int, policy_chunks: int) -> None:
-        """Classify a finished episode as model-only, mixed or pure human."""
+    def end_episode(self, *, success: bool, human_chunks: int, policy_chunks: int, pure: bool) -> None:
+        """Classify a finished episode: ``pure`` (requested as a pure human trajectory) counts as
+        pure human; otherwise any human chunk makes it mixed (also when the human took over at the
+        first chunk and never handed back: the policy was given the episode), none model-only."""
+        if pure and policy_chunks:
+            raise ValueError(f"a pure human episode had {policy_chunks} policy chunks")
         self.episodes += 1
         self.successes += int(success)
         self.human_chunks += human_chunks
         self.policy_chunks += policy_chunks
-        if human_chunks == 0:
-            self.model_only += 1
-        elif policy_chunks == 0:
+        if pure:
             self.pure_human += 1
+        elif human_chunks == 0:
+            self.model_only += 1
         else:
             self.mixed += 1
 
@@ -118,6 +123,7 @@ class RoundStats:
             "human/interventions": self.interventions,
             "human/chunk_fraction": self.human_chunks / max(1, self.human_chunks + self.policy_chunks),
         }
+        out.update({f"human/decisions/{k}": v for k, v in sorted(self.takeover_reasons.items())})
         out.update(stats("seconds", self.inversion_seconds))
         out["inversion/seconds_sum"] = float(sum(self.inversion_seconds))
         out["inversion/project_seconds_sum"] = float(sum(self.project_seconds))
@@ -308,6 +314,8 @@ class RunBase:
             if self.human:
                 self.human.begin_round(st.round)
             self._play_round(rs, bar)
+            if self.human:
+                rs.takeover_reasons = dict(getattr(self.human, "round_counts", {}))
             st.round += 1
             train = {k: self._train_sums[k] / self._train_count[k] for k in self._train_sums}
             self._train_sums, self._train_count = {}, {}

@@ -174,6 +174,24 @@ class PickPlaceExpert:
             actions.append(actions[-1].copy())
         return np.stack(actions)
 
+    # ---------------------------------------------------------------- what the expert sees
+    def goal(self, env: gymnasium.Env) -> Goal:
+        """The goal the expert would pursue from the current state (its state is left unchanged)."""
+        saved = self._save()
+        try:
+            return self.decide(env.unwrapped)  # type: ignore[arg-type]
+        finally:
+            self._load(saved)
+
+    def holding(self, env: gymnasium.Env) -> bool:
+        """Whether the object the task is about (``held_body``) is grasped."""
+        return bool(env.unwrapped.grasping(self.held_body))  # type: ignore[attr-defined]
+
+    def closed_on_nothing(self, env: gymnasium.Env) -> bool:
+        """The fingers are shut (gap below ``min_gap``) with nothing between them: a missed grasp."""
+        u: GripperTaskEnv = env.unwrapped  # type: ignore[assignment]
+        return u.finger_gap < self.config.min_gap and not self.holding(u)
+
     # ---------------------------------------------------------------- decision logic
     def decide(self, env: GripperTaskEnv) -> Goal:
         """Pick the goal for the current state (no stored script position)."""

@@ -22,7 +22,7 @@ def make(
     budget_scale: float = 1 / 27,
     budget: int | None = None,
     tasks: tuple[str, ...] = TASKS,
-    methods: tuple[str, ...] = ("unisteer", "dsrl", "dagger"),
+    methods: tuple[str, ...] = ("unisteer", "dsrl", "dagger", "hg_dagger"),
     episodes_per_round: int = 8,
     tables: tuple[int, ...] = (1, 2, 3, 4),
     common: dict[str, Any] | None = None,
