@@ -58,7 +58,10 @@ class DAgger(ActionSpaceRun):
             self._episode(rs, bar)
         self.fine_tune("dagger")
 
-    def eval_agent(self) -> SteeredAgent:
-        """The fine-tuned copy, sampled with ``z ~ N(0, I)`` (a frozen snapshot of it)."""
+    def eval_agent(self, mode: str) -> SteeredAgent:
+        """A frozen snapshot of the fine-tuned copy, decoded from ``z = 0`` (``mode``) or a seeded
+        ``z ~ N(0, I)`` (``sample``); see :mod:`unisteer.adapt.evaluation`."""
+        from unisteer.adapt.evaluation import flow_agent
+
         snapshot = SteeredPolicy(copy.deepcopy(self.learner), execute_steps=self.steered.execute_steps)
-        return SteeredAgent(snapshot, seed=0)
+        return flow_agent(snapshot, mode)

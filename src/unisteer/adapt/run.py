@@ -2,8 +2,9 @@
 start distribution, rounds, evaluation, the clock, checkpoints and the summary.
 
 A method subclasses :class:`RunBase` and implements ``_build`` (its learners and buffers),
-``_play_round`` (collect one round of episodes and learn), ``eval_agent`` (the current policy)
-and ``_extra_state`` / ``_load_extra_state`` (what its checkpoint adds).
+``_play_round`` (collect one round of episodes and learn), ``eval_agent(mode)`` (the current
+policy in evaluation mode ``"mode"`` or ``"sample"``, see :mod:`unisteer.adapt.evaluation`) and
+``_extra_state`` / ``_load_extra_state`` (what its checkpoint adds).
 """
 
 from __future__ import annotations
@@ -20,12 +21,13 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from unisteer.adapt.config import AdaptConfig
+from unisteer.adapt.config import EVAL_MODES, AdaptConfig
+from unisteer.adapt.evaluation import eval_record, flow_agent
 from unisteer.adapt.metrics import MetricLogger, read_metrics
 from unisteer.adapt.pretrain import pretrain
-from unisteer.adapt.steered import SteeredAgent, SteeredPolicy
+from unisteer.adapt.steered import SteeredPolicy
 from unisteer.envs import ID, OOD, make, task_class
-from unisteer.eval.protocol import evaluate
+from unisteer.eval.protocol import Agent, evaluate
 from unisteer.human import SimulatedHuman
 from unisteer.policies import FlowMatchingPolicy
 
@@ -195,7 +197,10 @@ class RunBase:
     def _play_round(self, rs: RoundStats, bar: tqdm) -> None:
         raise NotImplementedError
 
-    def eval_agent(self) -> SteeredAgent:
+    def eval_agent(self, mode: str) -> Agent:
+        """The current policy as a fresh evaluation agent, in ``mode`` ``"mode"`` (actor mean /
+        ``z = 0``) or ``"sample"`` (actor sample / ``z ~ N(0, I)``, seeded): the contract of
+        :mod:`unisteer.adapt.evaluation`; ``ValueError`` on another mode."""
         raise NotImplementedError
 
     def _extra_state(self) -> dict[str, Any]:
@@ -235,25 +240,28 @@ class RunBase:
         }
 
     def _evaluate(self, t0: float, *, base: bool = False) -> dict[str, Any]:
-        """The 20-trial protocol on the current policy, or (``base=True``) on the frozen base policy
-        with ``z ~ N(0, I)`` — the "initial policy" of Table 1."""
+        """The ``eval_trials``-trial protocol on the current policy, or (``base=True``) on the
+        frozen base policy — the "initial policy" of Table 1 — in both modes (``mode``: ``z = 0`` /
+        the actor's mean; ``sample``: ``z ~ N(0, I)`` / the actor's sample). The headline
+        ``eval/id|ood|overall`` are the ``eval_headline`` mode's; see
+        :func:`~unisteer.adapt.evaluation.eval_record` for every key."""
         start = time.perf_counter()
-        agent = SteeredAgent(self.steered, seed=0) if base else self.eval_agent()
         name = "base" if base else self.cfg.method
-        report = evaluate(
-            self.cfg.task,
-            agent,
-            obs_mode=self.cfg.obs_mode,
-            shift=self.cfg.shift,
-            seed=0,
-            progress=False,
-            policy_name=name,
-        )
+        reports = {}
+        for mode in EVAL_MODES:
+            reports[mode] = evaluate(
+                self.cfg.task,
+                flow_agent(self.steered, mode) if base else self.eval_agent(mode),
+                obs_mode=self.cfg.obs_mode,
+                shift=self.cfg.shift,
+                seed=0,
+                n_trials=self.cfg.eval_trials,
+                progress=False,
+                policy_name=f"{name} ({mode})",
+            )
         self.state.eval_seconds += time.perf_counter() - start
         rec = {
-            "eval/id": report.id,
-            "eval/ood": report.ood,
-            "eval/overall": report.overall,
+            **eval_record(reports, self.cfg.eval_headline),
             "eval/policy": "base" if base else "adapted",
             "round": self.state.round,
             **self._clock(t0),
