@@ -247,7 +247,9 @@ def test_zero_noise_reference_is_a_column_and_a_check(fabricated, tmp_path):
     u_avg = summary["unisteer"]["average"]["overall"]
     assert checks["unisteer_minus_zero_noise"]["value"] == pytest.approx(u_avg - 0.35)
     md = (tmp_path / "results" / "table1.md").read_text()
-    assert "Base, z = 0 (no learning)" in md and "| 40.0 |" in md and "| 35.0 |" in md
+    # one deterministic 20-trial evaluation each: 8/20 and, pooled over both tasks, 14/40
+    assert "Base, z = 0 (no learning)" in md
+    assert "| 40.0 [21.9, 61.3] |" in md and "| 35.0 [22.1, 50.5] |" in md
 
 
 def AdaptName(spec, task):  # noqa: N802 - the base policy's name for another task of the same preset

@@ -2,8 +2,16 @@
 beyond reading run directories).
 
 Conventions: success values are fractions in [0, 1]; a :class:`Stat` holds the mean over seeds
-and the sample standard deviation (``ddof = 1``; None with a single seed); splits are ``id``,
-``ood`` and ``overall`` (``id`` / ``ood`` are None for fold_towel, which reports Overall only).
+and the sample standard deviation (``ddof = 1``; None with a single seed) and, for a success, the
+trials pooled over those seeds (``successes`` / ``trials``) with their 95 % Wilson interval; splits
+are ``id``, ``ood`` and ``overall`` (``id`` / ``ood`` are None for fold_towel, which reports Overall
+only). Evaluation modes are ``mode`` / ``sample`` (:mod:`unisteer.adapt.evaluation`); ``mode=None``
+reads the headline ``eval/<split>``.
+
+Old runs (logged before the two-mode evaluation) have one evaluation per record, fractions only,
+no ``eval/headline``: they are read as 20-trial evaluations (16 ID / 4 OOD; fold_towel 20) in the
+mode they were made in — ``sample`` for the base policy and DAgger (``z ~ N(0, I)``), ``mode`` for
+DSRL and UniSteer (the actor's mean) — and the other mode is missing ("–" in the tables).
 """
 
 from __future__ import annotations
@@ -18,21 +26,41 @@ from typing import Any
 import numpy as np
 
 from unisteer.adapt.metrics import read_metrics
+from unisteer.eval.intervals import wilson
 
 SPLITS: tuple[str, ...] = ("id", "ood", "overall")
+MODES: tuple[str, ...] = ("mode", "sample")
 CONTROL_HZ = 30.0
+LEGACY_TRIALS = {"id": 16, "ood": 4, "overall": 20}
+"""Trials per split of a record without counts (the fixed 20-trial protocol of the old runs)."""
 
 
 @dataclass(frozen=True)
 class Stat:
-    """Mean and spread of one quantity over seeds (``n`` values that were not None)."""
+    """Mean and spread of one quantity over seeds (``n`` values that were not None); for a success,
+    also the trials pooled over those seeds (``successes`` of ``trials``; None when not counted)."""
 
     mean: float | None
     std: float | None
     n: int
+    successes: int | None = None
+    trials: int | None = None
+
+    @property
+    def interval(self) -> tuple[float, float] | None:
+        """95 % Wilson interval of the pooled trials, or None without counts."""
+        return None if not self.trials else wilson(self.successes or 0, self.trials)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"mean": self.mean, "std": self.std, "n": self.n}
+        ci = self.interval
+        return {
+            "mean": self.mean,
+            "std": self.std,
+            "n": self.n,
+            "successes": self.successes,
+            "trials": self.trials,
+            "interval": None if ci is None else list(ci),
+        }
 
 
 def stat(values: Iterable[float | None]) -> Stat:
@@ -45,6 +73,41 @@ def stat(values: Iterable[float | None]) -> Stat:
         raise ValueError(f"non-finite value among {v.tolist()}")
     std = float(v.std(ddof=1)) if v.size > 1 else None
     return Stat(float(v.mean()), std, int(v.size))
+
+
+def legacy_mode(rec: dict[str, Any], method: str) -> str:
+    """The mode an old single-evaluation record was made in (module docstring)."""
+    return "sample" if rec.get("eval/policy") == "base" or method == "dagger" else "mode"
+
+
+def eval_counts(
+    rec: dict[str, Any], split: str, *, mode: str | None = None, method: str = ""
+) -> tuple[int, int] | None:
+    """``(successes, trials)`` of ``split`` in evaluation ``mode`` (None: the headline) of one eval
+    record; None where the record has no such figure (a split not reported, a mode not run)."""
+    if mode is not None and mode not in MODES:
+        raise ValueError(f"mode must be one of {MODES} or None, got {mode!r}")
+    if "eval/headline" in rec:
+        m = rec["eval/headline"] if mode is None else mode
+        k, n = rec.get(f"eval/{m}/{split}_successes"), rec.get(f"eval/{m}/{split}_trials")
+        return None if k is None or not n else (int(k), int(n))
+    if mode is not None and mode != legacy_mode(rec, method):
+        return None
+    frac = rec.get(f"eval/{split}")
+    if frac is None:
+        return None
+    n = LEGACY_TRIALS[split]
+    return int(round(frac * n)), n
+
+
+def eval_success(
+    rec: dict[str, Any], split: str, *, mode: str | None = None, method: str = ""
+) -> float | None:
+    """Success fraction of ``split`` in ``mode`` (None: the headline ``eval/<split>``)."""
+    if mode is None:
+        return rec.get(f"eval/{split}")
+    c = eval_counts(rec, split, mode=mode, method=method)
+    return None if c is None else c[0] / c[1]
 
 
 @dataclass
@@ -72,9 +135,26 @@ class RunResult:
     def final(self) -> dict[str, Any]:
         return self.evals[-1]
 
-    def success(self, split: str, *, which: str = "final") -> float | None:
-        rec = self.initial if which == "initial" else self.final
-        return rec.get(f"eval/{split}")
+    @property
+    def method(self) -> str:
+        return str(self.summary["config"].get("method", ""))
+
+    @property
+    def headline(self) -> str:
+        """The final evaluation's headline mode, ``legacy`` for an old single-mode record."""
+        return str(self.final.get("eval/headline", "legacy"))
+
+    def _rec(self, which: str) -> dict[str, Any]:
+        return self.initial if which == "initial" else self.final
+
+    def success(self, split: str, *, which: str = "final", mode: str | None = None) -> float | None:
+        """Success fraction of ``split`` at the ``initial`` or ``final`` evaluation, in ``mode``
+        (None: the headline)."""
+        return eval_success(self._rec(which), split, mode=mode, method=self.method)
+
+    def counts(self, split: str, *, which: str = "final", mode: str | None = None) -> tuple[int, int] | None:
+        """``(successes, trials)`` behind :meth:`success`."""
+        return eval_counts(self._rec(which), split, mode=mode, method=self.method)
 
 
 def load_run(run_dir: Path) -> RunResult | None:
@@ -89,26 +169,74 @@ def load_run(run_dir: Path) -> RunResult | None:
 
 
 # ---------------------------------------------------------------------- success (Tables 1 and 4)
-def success_stats(runs: Sequence[RunResult], *, which: str = "final") -> dict[str, Stat]:
+def pooled(counts: Iterable[tuple[int, int] | None]) -> tuple[int | None, int | None]:
+    """Sum of ``(successes, trials)`` over the counts that exist (``(None, None)`` if none)."""
+    c = [x for x in counts if x is not None]
+    return (sum(k for k, _ in c), sum(n for _, n in c)) if c else (None, None)
+
+
+def success_stat(
+    runs: Sequence[RunResult], split: str, *, which: str = "final", mode: str | None = None
+) -> Stat:
+    """Mean / std over seeds of one split's success, with the trials pooled over the seeds."""
+    s = stat(r.success(split, which=which, mode=mode) for r in runs)
+    k, n = pooled(r.counts(split, which=which, mode=mode) for r in runs)
+    return Stat(s.mean, s.std, s.n, k, n)
+
+
+def success_stats(
+    runs: Sequence[RunResult], *, which: str = "final", mode: str | None = None
+) -> dict[str, Stat]:
     """``split -> Stat`` over the runs (one per seed)."""
-    return {s: stat(r.success(s, which=which) for r in runs) for s in SPLITS}
+    return {s: success_stat(runs, s, which=which, mode=mode) for s in SPLITS}
 
 
-def average_overall(per_task: dict[str, Sequence[RunResult]], *, which: str = "final") -> Stat:
+def average_overall(
+    per_task: dict[str, Sequence[RunResult]], *, which: str = "final", mode: str | None = None
+) -> Stat:
     """The average row: mean over tasks of the Overall success.
 
     The mean is the mean of the per-task means; the spread is the std over seeds of each seed's
-    task-average, using the seeds finished on every task (``n`` counts them).
+    task-average, using the seeds finished on every task (``n`` counts them); the interval pools
+    every Overall trial over tasks and seeds.
     """
     if not per_task:
         return Stat(None, None, 0)
-    task_means = [success_stats(runs, which=which)["overall"].mean for runs in per_task.values()]
+    task_means = [success_stat(runs, "overall", which=which, mode=mode).mean for runs in per_task.values()]
     if any(m is None for m in task_means):
         return Stat(None, None, 0)
-    by_seed = [{r.seed: r.success("overall", which=which) for r in runs} for runs in per_task.values()]
+    by_seed = [
+        {r.seed: r.success("overall", which=which, mode=mode) for r in runs} for runs in per_task.values()
+    ]
     common = set.intersection(*(set(d) for d in by_seed))
     seed_avgs = stat(float(np.mean([d[s] for d in by_seed])) for s in sorted(common))
-    return Stat(float(np.mean(task_means)), seed_avgs.std, seed_avgs.n)
+    k, n = pooled(r.counts("overall", which=which, mode=mode) for runs in per_task.values() for r in runs)
+    return Stat(float(np.mean(task_means)), seed_avgs.std, seed_avgs.n, k, n)
+
+
+# ---------------------------------------------------------------------- human effort
+HUMAN_KEYS: dict[str, str] = {
+    "human_steps": "human/steps",
+    "human_chunks": "human/chunks",
+    "interventions": "human/interventions",
+}
+"""Human effort of a run: control steps the human drove, chunks they decided, takeovers."""
+
+
+def human_effort(run: RunResult) -> dict[str, float | None]:
+    """Totals over the run's rounds of each :data:`HUMAN_KEYS` record (None if a round lacks it;
+    DSRL logs zeros)."""
+    out: dict[str, float | None] = {}
+    for name, key in HUMAN_KEYS.items():
+        values = [r.get(key) for r in run.rounds]
+        out[name] = None if not values or None in values else float(sum(values))
+    return out
+
+
+def human_stats(runs: Sequence[RunResult]) -> dict[str, Stat]:
+    """:func:`human_effort` per run, over seeds."""
+    per_run = [human_effort(r) for r in runs]
+    return {k: stat(p[k] for p in per_run) for k in HUMAN_KEYS}
 
 
 def training_time(runs: Sequence[RunResult]) -> dict[str, Stat]:
@@ -181,7 +309,9 @@ SUPERVISION_KEYS: tuple[str, ...] = (
 def supervision_stats(runs: Sequence[RunResult]) -> dict[str, Stat]:
     """:func:`supervision_costs` over seeds (every key of :data:`SUPERVISION_KEYS`)."""
     per_run = [supervision_costs(r) for r in runs]
-    return {k: stat(p[k] for p in per_run) for k in SUPERVISION_KEYS}
+    out = {k: stat(p[k] for p in per_run) for k in SUPERVISION_KEYS}
+    out["success"] = success_stat(runs, "overall")  # the same mean, with its pooled trials
+    return out
 
 
 # ---------------------------------------------------------------------- Figure 3
@@ -211,6 +341,35 @@ def success_curve(run: RunResult, x_key: str) -> tuple[np.ndarray, np.ndarray]:
     x = np.asarray([e[x_key] for e in run.evals], np.float64)
     y = np.asarray([e["eval/overall"] for e in run.evals], np.float64)
     return x, y
+
+
+def count_curve(run: RunResult, x_key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(x, successes, trials)`` of every evaluation's headline Overall (legacy records: 20 trials)."""
+    x = np.asarray([e[x_key] for e in run.evals], np.float64)
+    c = [eval_counts(e, "overall", method=run.method) for e in run.evals]
+    if any(v is None for v in c):
+        raise ValueError(f"{run.run_dir}: an evaluation record has no Overall success")
+    return x, np.asarray([v[0] for v in c], np.float64), np.asarray([v[1] for v in c], np.float64)
+
+
+def pooled_interval(
+    per_task: dict[str, Sequence[RunResult]], x_key: str, grid: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """95 % Wilson band ``(lo, hi)`` over ``grid``: at each point, the Overall trials in force (the
+    latest evaluation at or before it) pooled over every run of ``per_task`` (tasks and seeds).
+    Before a run's second evaluation this counts its base-policy evaluation, which is the same
+    evaluation in every seed, so the band is too narrow there (by sqrt(seeds) at most)."""
+    k = np.zeros_like(grid, dtype=np.float64)
+    n = np.zeros_like(grid, dtype=np.float64)
+    for runs in per_task.values():
+        for r in runs:
+            x, ks, ns = count_curve(r, x_key)
+            k += step_interp(x, ks, grid)
+            n += step_interp(x, ns, grid)
+    if not n.any():
+        return np.full_like(grid, math.nan), np.full_like(grid, math.nan)
+    bands = np.asarray([wilson(int(a), int(b)) for a, b in zip(k, n, strict=True)])
+    return bands[:, 0], bands[:, 1]
 
 
 def step_interp(x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> np.ndarray:

@@ -1,16 +1,19 @@
 """Figure 3 as PNG files (matplotlib, Agg backend).
 
 (a) ``figure3a_composition.png``: trajectory composition per adaptation round — mean model-only,
-mixed and pure-human episodes per round over tasks and seeds, one panel per method.
-(b) ``figure3b_success.png``: average Overall success over env steps and over adaptation
-wall-clock time (``train_seconds``: wall time minus evaluation), mean over tasks, shaded +- one
-std over seeds.
+mixed and pure-human episodes per round over tasks and seeds, one panel per method, titled with the
+method's human effort (control steps and takeovers per round, mean over its rounds).
+(b) ``figure3b_success.png``: average Overall success (the headline mode) over env steps and over
+adaptation wall-clock time (``train_seconds``: wall time minus evaluation), mean over tasks and
+seeds; the band is the 95 % Wilson interval of the Overall trials in force at each point, pooled
+over tasks and seeds. The legend gives each method's human control steps and takeovers per run.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
@@ -18,7 +21,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from unisteer.experiments.aggregate import COMPOSITION, RunResult, average_curve, composition_per_round  # noqa: E402
+from unisteer.experiments.aggregate import (  # noqa: E402
+    COMPOSITION,
+    RunResult,
+    average_curve,
+    composition_per_round,
+    human_effort,
+    pooled_interval,
+)
 
 METHOD_NAMES = {
     "unisteer": "UniSteer",
@@ -35,7 +45,8 @@ def plot_composition(
     by_method: dict[str, Sequence[RunResult]], path: Path
 ) -> dict[str, dict[str, list[float]]]:
     """Write Figure 3a; returns the plotted numbers ``{method: {kind: [per round]}}``."""
-    data = {m: composition_per_round(runs) for m, runs in by_method.items() if runs}
+    data: dict[str, Any] = {m: composition_per_round(runs) for m, runs in by_method.items() if runs}
+    effort = {m: effort_per_round(by_method[m]) for m in data}
     fig, axes = plt.subplots(
         1, max(1, len(data)), figsize=(4.2 * max(1, len(data)), 3.4), sharey=True, squeeze=False
     )
@@ -46,7 +57,9 @@ def plot_composition(
             vals = np.asarray(comp[kind])
             ax.bar(rounds, vals, bottom=bottom, color=KIND_COLORS[kind], label=kind.replace("_", " "))
             bottom += vals
-        ax.set_title(METHOD_NAMES.get(method, method))
+        ax.set_title(
+            f"{METHOD_NAMES.get(method, method)}\n{_effort_text(effort[method], 'round')}", fontsize=9
+        )
         ax.set_xlabel("adaptation round")
         ax.set_xticks(rounds)
     axes[0][0].set_ylabel("episodes per round (mean)")
@@ -57,11 +70,38 @@ def plot_composition(
     return data
 
 
+def effort_per_round(runs: Sequence[RunResult]) -> dict[str, float | None]:
+    """Mean over every round of ``runs`` of human control steps and takeovers (None if unlogged)."""
+    recs = [r for run in runs for r in run.rounds]
+    out: dict[str, float | None] = {}
+    for name, key in (("human_steps", "human/steps"), ("interventions", "human/interventions")):
+        values = [r.get(key) for r in recs]
+        out[name] = None if not values or None in values else float(np.mean(values))
+    return out
+
+
+def effort_per_run(runs: Sequence[RunResult]) -> dict[str, float | None]:
+    """Mean over ``runs`` of each run's total human control steps and takeovers."""
+    per = [human_effort(r) for r in runs]
+    out: dict[str, float | None] = {}
+    for name in ("human_steps", "interventions"):
+        values = [p[name] for p in per]
+        out[name] = None if not values or None in values else float(np.mean(values))
+    return out
+
+
+def _effort_text(e: dict[str, float | None], unit: str) -> str:
+    if e["human_steps"] is None or e["interventions"] is None:
+        return "human effort not logged"
+    return f"human {e['human_steps']:.0f} steps, {e['interventions']:.1f} takeovers / {unit}"
+
+
 def plot_success_curves(
     by_method: dict[str, dict[str, Sequence[RunResult]]], path: Path, *, points: int = 200
 ) -> dict[str, dict[str, dict[str, list[float]]]]:
     """Write Figure 3b from ``{method: {task: runs}}``; returns the plotted curves
-    ``{x_key: {method: {"x", "mean", "std", "n_seeds"}}}``."""
+    ``{x_key: {method: {"x", "mean", "std", "lo", "hi", "n_seeds", "human_per_run"}}}`` (``lo`` /
+    ``hi``: the pooled 95 % Wilson band)."""
     panels = (
         ("env_steps", "env steps (30 Hz)"),
         ("train_seconds", "adaptation wall-clock (s, evaluation excluded)"),
@@ -87,18 +127,24 @@ def plot_success_curves(
             mean, std, n = average_curve(per_task, x_key, grid)
             if n == 0:
                 continue
+            lo, hi = pooled_interval(per_task, x_key, grid)
+            effort = effort_per_run([r for runs in per_task.values() for r in runs])
             color = METHOD_COLORS.get(method)
-            ax.plot(grid, 100 * mean, color=color, label=f"{METHOD_NAMES.get(method, method)} (n={n})")
-            ax.fill_between(grid, 100 * (mean - std), 100 * (mean + std), color=color, alpha=0.2, linewidth=0)
+            label = f"{METHOD_NAMES.get(method, method)} (n={n}; {_effort_text(effort, 'run')})"
+            ax.plot(grid, 100 * mean, color=color, label=label)
+            ax.fill_between(grid, 100 * lo, 100 * hi, color=color, alpha=0.2, linewidth=0)
             out[x_key][method] = {
                 "x": grid.tolist(),
                 "mean": mean.tolist(),
                 "std": std.tolist(),
+                "lo": lo.tolist(),
+                "hi": hi.tolist(),
                 "n_seeds": n,
+                "human_per_run": effort,
             }
         ax.set_xlabel(label)
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("average Overall success (%)")
+    axes[0].set_ylabel("average Overall success (%, 95% Wilson band)")
     axes[0].set_ylim(-2, 102)
     axes[0].legend(loc="upper left", fontsize=8)
     fig.tight_layout()

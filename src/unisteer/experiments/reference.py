@@ -6,8 +6,13 @@ is often better than a random draw. The "initial" column (``z ~ N(0, I)``, the p
 policy) therefore understates what an adapted actor gets without learning anything. This module
 evaluates ``G(s, 0)`` on the same protocol so the tables can show how much of a gain is learning.
 
-Results are cached as ``<out>/reference/<task>-<policy>.json`` (``{"id", "ood", "overall"}``) and
-computed once per base policy; the evaluation is deterministic (fixed trial seeds, fixed noise).
+Results are cached as ``<out>/reference/<task>-<policy>.json`` (``{"id", "ood", "overall"}`` and
+``counts: {split: [successes, trials]}``) and computed once per base policy; the evaluation is
+deterministic (fixed trial seeds, jitter and actuation noise, fixed noise).
+
+Runs made with the two-mode evaluation (:mod:`unisteer.adapt.evaluation`) already evaluate the base
+policy at z = 0 (``eval/mode/...`` of their first record: Table 1's "Initial policy" in the
+``mode`` column), so this cached reference matters only for older runs.
 """
 
 from __future__ import annotations
@@ -54,7 +59,8 @@ def ensure_zero_noise_reference(plan: Plan, out: Path, runs_dir: Path, *, progre
             task, SteeredAgent(steered, lambda _obs, z=zero: z), progress=progress, policy_name="base, z = 0"
         )
         path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps({s: getattr(report, s) for s in SPLITS}))
+        counts = report.counts()
+        path.write_text(json.dumps({**{s: getattr(report, s) for s in SPLITS}, "counts": counts}))
 
 
 def zero_noise_reference(plan: Plan, out: Path) -> dict[str, dict[str, float | None]]:

@@ -24,11 +24,14 @@ from typing import Any
 
 from unisteer.experiments import tables as tb
 from unisteer.experiments.aggregate import (
+    LEGACY_TRIALS,
+    MODES,
     SPLITS,
     RunResult,
     Stat,
     average_overall,
     diagnostics_stats,
+    human_stats,
     load_run,
     pure_human_per_round,
     stat,
@@ -39,7 +42,7 @@ from unisteer.experiments.aggregate import (
 from unisteer.experiments.config import ExperimentPreset
 from unisteer.experiments.inversion_table import collect_corrections, inversion_table
 from unisteer.experiments.plan import Cell, Plan
-from unisteer.experiments.plots import plot_composition, plot_success_curves
+from unisteer.experiments.plots import effort_per_round, plot_composition, plot_success_curves
 from unisteer.experiments.reference import zero_noise_reference
 from unisteer.experiments.runner import RUNNER_LOG
 
@@ -56,10 +59,44 @@ def _finished(cell: Cell, out: Path) -> list[RunResult]:
     return [r for r in (load_run(s.run_dir(out)) for s in cell.runs) if r is not None]
 
 
-def _success_block(per_task: dict[str, list[RunResult]], *, which: str = "final") -> dict[str, Any]:
-    block: dict[str, Any] = {t: success_stats(runs, which=which) for t, runs in per_task.items()}
-    block["average"] = {"overall": average_overall(per_task, which=which)}
+def _success_block(
+    per_task: dict[str, list[RunResult]], *, which: str = "final", mode: str | None = None
+) -> dict[str, Any]:
+    block: dict[str, Any] = {t: success_stats(runs, which=which, mode=mode) for t, runs in per_task.items()}
+    block["average"] = {"overall": average_overall(per_task, which=which, mode=mode)}
     return block
+
+
+def _reference_stat(ref: dict[str, Any], split: str) -> Stat:
+    """A cached z = 0 reference figure (one deterministic evaluation) with its trial counts
+    (written by experiments.reference; older caches: the 20-trial protocol's)."""
+    frac = ref.get(split)
+    if frac is None:
+        return Stat(None, None, 0)
+    counts = (ref.get("counts") or {}).get(split) or (
+        round(frac * LEGACY_TRIALS[split]),
+        LEGACY_TRIALS[split],
+    )
+    return Stat(float(frac), None, 1, int(counts[0]), int(counts[1]))
+
+
+def distinct_initial(runs: list[RunResult]) -> list[RunResult]:
+    """One run per distinct first evaluation: every run of a task evaluates the same frozen base
+    policy on the same trials with the same noise seed, so identical first records are one
+    evaluation, not independent trials (pooling them would shrink the interval falsely)."""
+    seen: dict[str, RunResult] = {}
+    for r in runs:
+        key = json.dumps({k: v for k, v in r.initial.items() if k.startswith("eval/")}, sort_keys=True)
+        seen.setdefault(key, r)
+    return list(seen.values())
+
+
+def headline_of(runs: dict[str, dict[str, list[RunResult]]]) -> str:
+    """The headline mode the runs' final evaluations report: one of MODES, ``legacy`` (old runs:
+    one evaluation per method, base and DAgger sampled, DSRL / UniSteer the actor mean) or
+    ``mixed`` (runs that disagree)."""
+    found = {r.headline for per_task in runs.values() for rs in per_task.values() for r in rs}
+    return found.pop() if len(found) == 1 else ("mixed" if found else "mode")
 
 
 def table1_data(plan: Plan, out: Path) -> dict[str, Any]:
@@ -73,13 +110,25 @@ def table1_data(plan: Plan, out: Path) -> dict[str, Any]:
         runs[c.row][c.task] = _finished(c, out)
     success = {m: _success_block(runs[m]) for m in methods}
     # The initial policy: every run's first evaluation (the same frozen policy and noise seed).
-    initial_runs = {t: [r for m in methods for r in runs[m][t]] for t in tasks}
+    # Identical first records are one evaluation repeated (fixed trials, seeds and noise), counted once.
+    initial_runs = {t: distinct_initial([r for m in methods for r in runs[m][t]]) for t in tasks}
     success["initial"] = _success_block(initial_runs, which="initial")
+    modes = {
+        mode: {
+            "initial": _success_block(initial_runs, which="initial", mode=mode),
+            **{m: _success_block(runs[m], mode=mode) for m in methods},
+        }
+        for mode in MODES
+    }
     refs = zero_noise_reference(plan, out)
     if refs:
-        success[ZERO] = {t: {k: stat([refs[t].get(k)]) for k in SPLITS} for t in tasks if t in refs}
+        success[ZERO] = {t: {k: _reference_stat(refs[t], k) for k in SPLITS} for t in tasks if t in refs}
         mean = stat([refs[t]["overall"] for t in tasks if t in refs]).mean
-        success[ZERO]["average"] = {"overall": Stat(mean, None, 1)}  # no seeds to spread over
+        k, n = (
+            sum(success[ZERO][t]["overall"].successes for t in tasks if t in refs),
+            sum(success[ZERO][t]["overall"].trials for t in tasks if t in refs),
+        )
+        success[ZERO]["average"] = {"overall": Stat(mean, None, 1, k, n)}  # no seeds to spread over
     budget = {b["task"]: b for b in plan.preset.budget_table()}
     return {
         "tasks": tasks,
@@ -91,6 +140,9 @@ def table1_data(plan: Plan, out: Path) -> dict[str, Any]:
         },
         "budget": budget,
         "runs": runs,
+        "modes": modes,
+        "human": {m: {t: human_stats(runs[m][t]) for t in tasks} for m in methods},
+        "headline": headline_of(runs),
     }
 
 
@@ -215,6 +267,25 @@ def build_summary(t1: dict[str, Any], preset: ExperimentPreset, extra: dict[str,
         out[m] = {t: {k: v.mean for k, v in splits.items()} for t, splits in t1["success"][m].items()}
         spread[m] = {t: {k: v.std for k, v in splits.items()} for t, splits in t1["success"][m].items()}
     out["spread"] = spread
+    out["headline"] = t1["headline"]
+    out["intervals"] = {
+        m: {
+            t: {k: v.interval and list(v.interval) for k, v in splits.items()}
+            for t, splits in t1["success"][m].items()
+        }
+        for m in keys
+    }
+    out["modes"] = {
+        mode: {
+            c: {t: {k: v.mean for k, v in splits.items()} for t, splits in block.items()}
+            for c, block in t1["modes"][mode].items()
+        }
+        for mode in MODES
+    }
+    out["human_effort"] = {
+        m: {t: {k: v.mean for k, v in hs.items()} for t, hs in per_task.items()}
+        for m, per_task in t1["human"].items()
+    }
     out["seeds"] = list(preset.seeds)
     out["seeds_finished"] = {m: {t: len(t1["runs"][m][t]) for t in t1["tasks"]} for m in t1["methods"]}
     out["budget"] = {"env_steps": dict(preset.budget_env_steps), "per_task": preset.budget_table()}
@@ -280,7 +351,10 @@ def build_report(plan: Plan, out: Path, results: Path, *, command: str = "") -> 
             results / "figure3a_composition.png",
         )
         fig_b = plot_success_curves(t1["runs"], results / "figure3b_success.png")
-        (results / "figure3.json").write_text(json.dumps({"composition": fig_a, "success": fig_b}))
+        human = {m: effort_per_round([r for rs in t1["runs"][m].values() for r in rs]) for m in t1["methods"]}
+        (results / "figure3.json").write_text(
+            json.dumps({"composition": fig_a, "success": fig_b, "human_per_round": human})
+        )
         diag = {t: {m: diagnostics_stats(t1["runs"][m][t]) for m in t1["methods"]} for t in t1["tasks"]}
         files[DIAGNOSTICS] = tb.diagnostics_table(diag, n)
         extra["diagnostics"] = _stat_tree(diag)
@@ -298,8 +372,10 @@ def build_report(plan: Plan, out: Path, results: Path, *, command: str = "") -> 
         t4 = ablation_success(plan, out, 4)
         files[4] = tb.table4(t4, n)
         extra["table4"] = _stat_tree(t4["success"])
+    headline = t1["headline"] if t1 is not None else "mode"
     titles = {
-        1: "Table 1: success after adaptation (%, mean ± std over seeds; (+d) vs the initial policy)",
+        1: f"Table 1: success after adaptation (%, mean ± std over seeds; (+d) vs the initial policy; "
+        f"[95% Wilson interval of the trials pooled over seeds]; headline mode: `{headline}`)",
         2: "Table 2: action-to-noise supervision strategies (UniSteer)",
         3: "Table 3: inversion of all collected corrections (normalised action units)",
         4: "Table 4: training schedules (UniSteer, success %)",

@@ -1,8 +1,12 @@
 """Markdown rendering of the aggregated tables (numbers come from :mod:`.aggregate`).
 
-Success cells read ``mean ± std`` in percent over seeds, ``(+d)`` the change against the initial
-policy on the same split; ``[k/n seeds]`` flags a cell with fewer finished seeds than the preset
-asks for; ``–`` a split the task does not report (fold_towel's ID / OOD) or no finished run.
+The initial policy is one evaluation (the same frozen policy, trials and noise in every run), so
+it has no spread and its interval covers its own trials only. Success cells read ``mean ± std``
+in percent over seeds, ``(+d)`` the change against the initial
+policy on the same split and mode, then ``[lo, hi]``: the 95 % Wilson interval of the trials pooled
+over the seeds (e.g. 3 seeds x 20 trials = 60; the average row pools every task's Overall trials);
+``[k/n seeds]`` flags a cell with fewer finished seeds than the preset asks for; ``–`` a split the
+task does not report (fold_towel's ID / OOD), a mode a run did not evaluate, or no finished run.
 """
 
 from __future__ import annotations
@@ -26,6 +30,9 @@ def pct(s: Stat, expected: int, ref: Stat | None = None) -> str:
     text = f"{100 * s.mean:.1f}" + ("" if s.std is None else f" ± {100 * s.std:.1f}")
     if ref is not None and ref.mean is not None:
         text += f" ({100 * (s.mean - ref.mean):+.1f})"
+    ci = s.interval
+    if ci is not None:
+        text += f" [{100 * ci[0]:.1f}, {100 * ci[1]:.1f}]"
     return text + _seeds(s, expected)
 
 
@@ -45,13 +52,22 @@ def _splits(success: dict[str, dict[str, Stat]], task: str) -> list[str]:
 def table1(data: dict[str, Any], expected: int) -> str:
     """Table 1: success after adaptation, with the average row, then the training time."""
     success = data["success"]
+    notes = {
+        "mode": "the noise actor's mean for DSRL / UniSteer, z = 0 for the base policy and DAgger",
+        "sample": "the actor's sample for DSRL / UniSteer, z ~ N(0, I) for the base policy and DAgger",
+        "legacy": "runs logged before the two-mode evaluation: the base policy and DAgger sampled "
+        "z ~ N(0, I), DSRL / UniSteer used the actor's mean",
+        "mixed": "the runs disagree; see the both-modes table below",
+    }
+    head_mode = data.get("headline", "mode")
+    intro = [f"Headline mode: `{head_mode}` ({notes.get(head_mode, head_mode)}).", ""]
     cols = ["initial", *(["zero_noise"] if "zero_noise" in success else []), *data["methods"]]
     head = (
         "| Task | Budget (env steps / robot min) | Split | "
         + " | ".join(METHOD_NAMES.get(c, c) for c in cols)
         + " |"
     )
-    lines = [head, "|" + "---|" * 3 + "---:|" * len(cols)]
+    lines = [*intro, head, "|" + "---|" * 3 + "---:|" * len(cols)]
     for task in data["tasks"]:
         budget = data["budget"][task]
         for i, split in enumerate(_splits(success, task)):
@@ -59,7 +75,7 @@ def table1(data: dict[str, Any], expected: int) -> str:
             cells = [
                 pct(
                     success[c][task][split],
-                    1 if c == "zero_noise" else expected,  # one deterministic evaluation
+                    1 if c in ("initial", "zero_noise") else expected,  # one deterministic evaluation
                     None if c in ("initial", "zero_noise") else success["initial"][task][split],
                 )
                 if task in success[c]
@@ -71,7 +87,7 @@ def table1(data: dict[str, Any], expected: int) -> str:
     avg = [
         pct(
             success[c]["average"]["overall"],
-            1 if c == "zero_noise" else expected,
+            1 if c in ("initial", "zero_noise") else expected,
             None if c in ("initial", "zero_noise") else success["initial"]["average"]["overall"],
         )
         for c in cols
@@ -98,6 +114,69 @@ def table1(data: dict[str, Any], expected: int) -> str:
     lines.append(
         "| " + " | ".join(num(data["pure_human_per_round"][m], expected) for m in data["methods"]) + " |"
     )
+    if "human" in data:
+        lines += ["", human_effort_table(data, expected)]
+    if "modes" in data:
+        lines += ["", modes_table(data, expected)]
+    return "\n".join(lines)
+
+
+HUMAN_COLUMNS: list[Column] = [
+    ("Human control steps / run", "human_steps", ".0f"),
+    ("Takeovers / run", "interventions", ".1f"),
+    ("Human chunks / run", "human_chunks", ".0f"),
+]
+
+
+def human_effort_table(data: dict[str, Any], expected: int) -> str:
+    """Each method's headline Overall success beside the human effort it cost (totals per run over
+    its rounds, mean ± std over seeds; DSRL asks for none)."""
+    lines = [
+        "Human effort beside success (Overall at the headline mode; human totals per run, from the "
+        "round records `human/steps`, `human/interventions`, `human/chunks`):",
+        "",
+        "| Task | Method | Overall (%) | " + " | ".join(h for h, _, _ in HUMAN_COLUMNS) + " |",
+        "|---|---|---:|" + "---:|" * len(HUMAN_COLUMNS),
+    ]
+    for task in data["tasks"]:
+        for m in data["methods"]:
+            succ = data["success"][m][task]["overall"] if task in data["success"][m] else None
+            cells = [pct(succ, expected) if succ is not None else "–"]
+            cells += [num(data["human"][m][task][k], expected, f) for _, k, f in HUMAN_COLUMNS]
+            lines.append(f"| {task} | {METHOD_NAMES.get(m, m)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def modes_table(data: dict[str, Any], expected: int) -> str:
+    """Every policy in both evaluation modes: ``mode`` (actor mean / ``z = 0``) and ``sample``
+    (actor sample / ``z ~ N(0, I)``); ``(+d)`` against the initial policy in the same mode."""
+    modes = data["modes"]
+    cols = ["initial", *data["methods"]]
+    lines = [
+        "Both evaluation modes (`mode`: the noise actor's mean, z = 0 for the base policy and DAgger; "
+        "`sample`: the actor's sample, z ~ N(0, I) for the base policy and DAgger):",
+        "",
+        "| Task | Split | Policy | mode | sample |",
+        "|---|---|---|---:|---:|",
+    ]
+    for task in [*data["tasks"], "average"]:
+        splits = ["overall"] if task == "average" else _splits(data["success"], task)
+        for split in splits:
+            for c in cols:
+                cells = []
+                for mode in ("mode", "sample"):
+                    block = modes[mode][c]
+                    if task not in block:
+                        cells.append("–")
+                        continue
+                    ref = None if c == "initial" else modes[mode]["initial"].get(task, {}).get(split)
+                    cells.append(pct(block[task][split], 1 if c == "initial" else expected, ref))
+                name = "**Average**" if task == "average" else task
+                lines.append(
+                    f"| {name} | {SPLIT_NAMES[split]} | {METHOD_NAMES.get(c, c)} | "
+                    + " | ".join(cells)
+                    + " |"
+                )
     return "\n".join(lines)
 
 
