@@ -41,20 +41,23 @@ def _setup(env_seed: int = 0, **cfg):
 
 
 def test_small_disagreement_is_left_alone():
-    """The expert's plan with a fresh ~1.5 cm offset every chunk (the old rule fired at 3 cm mean
+    """The expert's plan with a fresh ~2.5 cm (std per axis) offset every chunk (the old rule fired at 3 cm mean
     distance) makes progress: no takeover over the whole episode, and the task gets solved."""
     env, human = _setup(env_seed=3)
     expert = make_expert("pick_spoon")
     rng = np.random.default_rng(0)
+    offsets = []
 
     def sloppy(u):
         chunk = expert.plan_chunk(u, 16)
-        chunk[:, :2] += rng.normal(0, 0.015, 2)
+        offsets.append(rng.normal(0, 0.025, 2))
+        chunk[:, :2] += offsets[-1]
         return chunk
 
     log = _drive(env, human, sloppy, 19)
     assert all(c is None for _, c, _ in log), [r for r, _, _ in log]
-    assert max(chunk_deviation(sloppy(env.unwrapped), expert.plan_chunk(env.unwrapped))[0] for _ in range(3)) > 0
+    assert env.unwrapped._success_now()
+    assert max(np.linalg.norm(o) for o in offsets) > 0.03  # the old 3 cm rule would have fired
     env.close()
 
 
