@@ -204,7 +204,10 @@ class AdaptConfig:
                      "burst_updates"):
             if int(getattr(self, name)) < 0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
-        check_trials(self.eval_trials)
+        try:
+            check_trials(self.eval_trials)
+        except ValueError:
+            raise ValueError(f"eval_trials must be a positive multiple of 20, got {self.eval_trials}") from None
         if not 0.0 <= self.ood_fraction <= 1.0:
             raise ValueError(f"ood_fraction must be in [0, 1], got {self.ood_fraction}")
         if not self.noise_bound > 0 or not self.sft_lr > 0 or not self.dagger_lr > 0:
