@@ -17,6 +17,7 @@ checkpoint from which ``resume`` continues.
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import numpy as np
@@ -60,6 +61,7 @@ class Adaptation(RunBase):
         self.sft_optimizer = torch.optim.Adam(self.agent.actor.parameters(), lr=cfg.sft_lr)
         self.noise_gen = torch.Generator().manual_seed(cfg.seed)
         self.burst_done = False
+        self.update_seconds = 0.0
 
     def _persisted_rows(self) -> int:
         return len(self.demo_buffer)
@@ -122,9 +124,16 @@ class Adaptation(RunBase):
     def _rl_step(self) -> None:
         """One SAC update on a batch of the RL buffer, ``intervention_batch_fraction`` of it from
         the corrected transitions (UniSteer; DSRL has none)."""
+        start = time.perf_counter()
         frac = self.cfg.intervention_batch_fraction if self.cfg.uses_human else 0.0
         batch = sample_mixed(self.rl_buffer, self.intervention_buffer, self.agent.cfg.batch_size, frac)
         self.accumulate(self.agent.update(batch))
+        self.update_seconds += time.perf_counter() - start
+
+    def _round_metrics(self) -> dict[str, float]:
+        """``train/num_updates`` (SAC updates so far) and ``train/update_seconds`` (their wall time
+        in this process; a resumed run counts from the resume)."""
+        return {"train/num_updates": float(self.agent.num_updates), "train/update_seconds": self.update_seconds}
 
     def _update(self) -> None:
         cfg = self.cfg

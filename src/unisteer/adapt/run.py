@@ -171,7 +171,7 @@ class RunBase:
             policy = FlowMatchingPolicy.load(self.policy_dir)
         else:
             self.policy_dir = None
-        self.steered = SteeredPolicy(policy, execute_steps=cfg.execute_steps)
+        self.steered = SteeredPolicy(policy, execute_steps=cfg.execute_steps, noise_param=cfg.noise_param)
         self.fingerprint = policy_fingerprint(policy)
         self.task_cls = task_class(cfg.task)
         self.env = make(cfg.task, obs_mode=cfg.obs_mode, shift=cfg.shift)
@@ -212,6 +212,10 @@ class RunBase:
     def _persisted_rows(self) -> int:
         """Rows of correction data persisted outside the checkpoint (0 if none)."""
         return 0
+
+    def _round_metrics(self) -> dict[str, float]:
+        """Counters the method adds to every round record (e.g. its learner's update count)."""
+        return {}
 
     # ------------------------------------------------------------------ shared pieces
     def accumulate(self, metrics: dict[str, float]) -> None:
@@ -327,7 +331,9 @@ class RunBase:
             st.round += 1
             train = {k: self._train_sums[k] / self._train_count[k] for k in self._train_sums}
             self._train_sums, self._train_count = {}, {}
-            self.logger.log("round", {"round": st.round, **rs.record(), **train, **self._clock(t0)})
+            self.logger.log(
+                "round", {"round": st.round, **rs.record(), **train, **self._round_metrics(), **self._clock(t0)}
+            )
             if st.round % cfg.eval_every_rounds == 0 or st.env_steps >= cfg.total_env_steps:
                 self._evaluate(t0)
             st.wall_seconds += time.perf_counter() - t0
