@@ -162,3 +162,24 @@ def test_project_to_bound_is_reachable_and_better_than_clamping(trained_field):
     a_in = dec.decode(inside, cond)
     zi, mi = project_to_bound(dec, inside, a_in, cond, b)
     assert torch.equal(zi, inside) and mi.max() < 1e-10
+
+
+def test_fit_tied_noise_is_in_bound_exactly_measured_and_improves_on_its_start(trained_field):
+    from unisteer.flow import fit_tied_noise
+
+    dec = FlowDecoder(trained_field, num_steps=10)
+    cond = torch.randn(6, D)
+    a = dec.decode(torch.randn(6, H, A), cond)  # a general chunk: no single row reproduces it
+    z = invert(dec, a, cond).noise
+    b = 1.5
+    rows, mse = fit_tied_noise(dec, z, a, cond, b, steps=40)
+    assert rows.shape == (6, 1, A) and rows.abs().max() <= 0.98 * b + 1e-6
+    torch.testing.assert_close(mse, (dec.decode(rows.expand(-1, H, -1), cond) - a).pow(2).flatten(1).mean(1))
+    start, start_mse = fit_tied_noise(dec, z, a, cond, b, steps=0)
+    torch.testing.assert_close(start, z.mean(1, keepdim=True).clamp(-0.98 * b, 0.98 * b))
+    assert (mse <= start_mse + 1e-9).all() and mse.mean() < start_mse.mean()
+    # A chunk that a tied row does produce is recovered almost exactly.
+    row = 0.5 * torch.randn(6, 1, A)
+    a_tied = dec.decode(row.expand(-1, H, -1), cond)
+    _, mse_tied = fit_tied_noise(dec, invert(dec, a_tied, cond).noise, a_tied, cond, b, steps=40)
+    assert mse_tied.max() < 1e-4

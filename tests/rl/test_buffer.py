@@ -106,3 +106,26 @@ def test_demo_buffer_requires_its_extra_fields() -> None:
         add_numbered(buf, 0)
     add_numbered(buf, 1, action_h=np.zeros(NOISE_SHAPE), inversion_error=0.0)
     assert buf.sample(2)["action_h"].shape == (2, *NOISE_SHAPE)
+
+
+def test_sample_mixed_draws_the_stated_share_from_each_buffer():
+    from unisteer.rl import ReplayBuffer, sample_mixed
+
+    spec = {"state": ((3,), np.float32)}
+
+    def buffer(reward: float, n: int, seed: int) -> ReplayBuffer:
+        buf = ReplayBuffer(100, spec, (1, 7), seed=seed)
+        for _ in range(n):
+            obs = {"state": np.zeros(3, np.float32)}
+            buf.add(obs, np.zeros((1, 7), np.float32), reward, obs, terminated=False, truncated=False)
+        return buf
+
+    online, offline, empty = buffer(0.0, 20, 0), buffer(1.0, 5, 1), buffer(1.0, 0, 2)
+    batch = sample_mixed(online, offline, 64, 0.5)
+    assert batch["z"].shape == (64, 1, 7) and batch["obs"]["state"].shape == (64, 3)
+    assert int(batch["reward"].sum()) == 32  # exactly half from the offline buffer
+    assert int(sample_mixed(online, offline, 10, 0.25)["reward"].sum()) == 2  # round(2.5) -> 2
+    assert float(sample_mixed(online, empty, 64, 0.5)["reward"].sum()) == 0.0  # empty: all online
+    assert float(sample_mixed(online, offline, 8, 1.0)["reward"].sum()) == 8.0
+    with pytest.raises(ValueError, match="offline_fraction"):
+        sample_mixed(online, offline, 8, 1.5)

@@ -227,3 +227,15 @@ def test_compiled_agent_matches_eager(buffer) -> None:
     m_comp = compiled.update_many(buffer, 2)
     for k, v in m_eager.items():
         assert m_comp[k] == pytest.approx(v, rel=1e-4, abs=1e-5), k
+
+
+def test_target_entropy_per_dimension_scales_with_the_noise() -> None:
+    from unisteer.rl import SACAgent, StateEncoder, get_preset
+
+    cfg = get_preset("cpu", target_entropy=3.0)
+    assert SACAgent(cfg, StateEncoder({"state": 4}), (16, 7)).target_entropy == 3.0
+    per_dim = cfg.replace(target_entropy_per_dim=-0.5)
+    assert SACAgent(per_dim, StateEncoder({"state": 4}), (16, 7)).target_entropy == -56.0
+    assert SACAgent(per_dim, StateEncoder({"state": 4}), (1, 7)).target_entropy == -3.5
+    with pytest.raises(ValueError, match="target_entropy_per_dim"):
+        cfg.replace(target_entropy_per_dim=float("nan"))
