@@ -32,7 +32,9 @@ from unisteer.rl import ReplayBuffer, SACAgent, StateEncoder, get_preset
 
 OBS_DIM, NOISE_SHAPE, BATCH, FILL = 64, (16, 7), 256, 10_000
 NOISE_DIM = NOISE_SHAPE[0] * NOISE_SHAPE[1]
-UPDATES_PER_ROUND = {"cpu": 30, "paper": 4}
+UPDATES_PER_ROUND = {"cpu": 40, "paper": 20}
+DELAYED = 20
+"""``actor_update_every`` of the delayed-actor contender: UTD 20 with the actor once per chunk."""
 
 
 def cpu_model() -> str:
@@ -137,6 +139,8 @@ def measure(preset: str, rows: dict[str, np.ndarray], rounds: int, extras: list[
     compile_s = None
     if "bf16" in extras:
         contenders["unisteer bf16-autocast"] = make_ours(preset, rows, autocast_bf16=True)
+    if "delayed" in extras:  # REDQ / RLPD: the actor and temperature once per DELAYED critic steps
+        contenders[f"unisteer fp32, actor every {DELAYED}"] = make_ours(preset, rows, actor_update_every=DELAYED)
     if "compile" in extras:
         fn = make_ours(preset, rows, compile=True)
         t0 = time.perf_counter()
@@ -191,8 +195,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, nargs="+", default=[2, 1],
                    help="torch thread counts to measure, in order (2 is the headline)")
     p.add_argument("--rounds", type=int, default=7)
-    p.add_argument("--extras", nargs="*", default=["bf16", "compile"],
-                   help="extra unisteer variants to time beside the fp32 default: bf16, compile")
+    p.add_argument("--extras", nargs="*", default=["bf16", "compile", "delayed"],
+                   help="extra unisteer variants to time beside the fp32 default: bf16, compile, delayed")
     p.add_argument("--out", type=Path, default=Path("docs/results"))
     args = p.parse_args(argv)
 
@@ -244,7 +248,9 @@ def render_markdown(r: dict[str, Any]) -> str:
         f"Batch {r['settings']['batch']}, observation {r['settings']['obs_dim']} (state), "
         "noise 16 x 7 = 112, 2 critics, same hidden widths for both; every update = critic + actor + "
         f"temperature + Polyak. {r['settings']['rounds']} rounds per table, contenders alternating in "
-        "shuffled order within each round.", "",
+        "shuffled order within each round. Exception: `actor every N` is the REDQ / RLPD schedule (the "
+        "critic and Polyak on every update, the actor and temperature on every N-th), so it does less "
+        "work per update than SB3 by design; its rate counts critic updates, the unit of the UTD ratio.", "",
         "How to read it: with 2 threads a run slows many-fold whenever another job holds a core, so the "
         "wall-clock figures below are noisy; `best` is the least-disturbed round. `CPU-time` rates use "
         "process CPU seconds, which a descheduled process does not accrue: at 1 thread they are the "

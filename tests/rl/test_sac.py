@@ -239,3 +239,22 @@ def test_target_entropy_per_dimension_scales_with_the_noise() -> None:
     assert SACAgent(per_dim, StateEncoder({"state": 4}), (1, 7)).target_entropy == -3.5
     with pytest.raises(ValueError, match="target_entropy_per_dim"):
         cfg.replace(target_entropy_per_dim=float("nan"))
+
+
+def test_delayed_actor_steps_once_per_block(buffer) -> None:
+    """``actor_update_every = 3``: 6 updates give 6 critic steps and 2 actor / temperature steps."""
+    agent = make_agent(tiny_config(actor_update_every=3))
+    actor_before = [p.clone() for p in agent.actor.parameters()]
+    alphas = []
+    for i in range(6):
+        m = agent.update(buffer.sample(32))
+        assert ("train/actor_loss" in m) == (i % 3 == 2)
+        alphas.append(m["train/alpha"])
+        if i == 1:  # no actor step yet
+            assert all(torch.equal(a, b) for a, b in zip(actor_before, agent.actor.parameters(), strict=True))
+    steps = [int(s["step"]) for s in agent.actor_optimizer.state_dict()["state"].values()]
+    assert steps and set(steps) == {2}
+    assert int(next(iter(agent.critic_optimizer.state_dict()["state"].values()))["step"]) == 6
+    assert alphas[0] == alphas[1] != alphas[2]  # alpha moves only on actor steps
+    with pytest.raises(ValueError, match="actor_update_every"):
+        tiny_config(actor_update_every=0)

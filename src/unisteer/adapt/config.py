@@ -11,7 +11,7 @@ from unisteer.human.simulated import SimulatedHumanConfig
 
 SAC_OVERRIDES = (
     "utd_ratio", "temperature_lr", "init_temperature", "backup_entropy", "target_entropy_per_dim",
-    "num_critics", "critic_reduction",
+    "num_critics", "critic_reduction", "actor_update_every",
 )
 """AdaptConfig fields that, when not None, override the SAC preset's field of the same name."""
 
@@ -64,7 +64,9 @@ class AdaptConfig:
     episodes_per_round: int = 8
     """Episodes per adaptation round (the unit of Figure 3a; DAgger collects 8 per round)."""
     warmup_episodes: int = 4
-    """Initial episodes with ``z ~ N(0, I)`` and no updates (DSRL's warm-up)."""
+    """Initial episodes with ``z ~ N(0, I)`` (the base policy) and no updates: the replay buffer's
+    pre-fill with base-policy rollouts (ajwagen/dsrl pre-fills 1 501-20 001 steps x 4 envs; dsrl_pi0
+    starts learning after its first trajectory). The update burst (``burst_updates``) follows them."""
     ood_fraction: float = 0.2
     """Probability that a training episode starts from the OOD region (the eval protocol has 20 %)."""
     eval_every_rounds: int = 1
@@ -90,6 +92,9 @@ class AdaptConfig:
     ``tied``, fitted by the best in-bound row (its action error is ``inversion/handled_recon_mse``)."""
     utd_ratio: int | None = 2
     """SAC updates per executed chunk (dsrl_pi0: 20 sim / 30 real; ajwagen/dsrl and RLPD: 20)."""
+    actor_update_every: int | None = None
+    """The actor and temperature step once per this many critic steps (1: SAC's, dsrl_pi0's;
+    ``utd_ratio``: REDQ's and RLPD's, once per chunk); ``None`` keeps the preset's."""
     burst_updates: int = 0
     """Extra SAC updates run once, right after the warm-up episodes (dsrl_pi0: 5 000 after its
     first real trajectory); 0 turns the burst off."""
@@ -195,7 +200,7 @@ class AdaptConfig:
         ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("utd_ratio", "num_critics"):
+        for name in ("utd_ratio", "num_critics", "actor_update_every"):
             if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be None or >= 1, got {getattr(self, name)}")
         if not 0.0 <= self.intervention_batch_fraction <= 1.0:

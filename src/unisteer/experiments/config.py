@@ -49,6 +49,7 @@ SHARED_FIELDS: frozenset[str] = frozenset(
         "noise_param",
         "utd_ratio",
         "burst_updates",
+        "actor_update_every",
         "temperature_lr",
         "init_temperature",
         "backup_entropy",

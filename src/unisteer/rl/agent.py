@@ -153,18 +153,20 @@ class SACAgent:
             alpha=alpha, gamma=cfg.gamma, reduction=cfg.critic_reduction,
             backup_entropy=cfg.backup_entropy, generator=self.generator,
         )
-        actor_metrics, log_prob = update_actor(
-            actor=self.actor, critic=self.critic, optimizer=self.actor_optimizer,
-            features=features.detach(), alpha=alpha, reduction=cfg.critic_reduction, generator=self.generator,
-        )
-        metrics.update(actor_metrics)
-        if cfg.learn_temperature:
-            metrics.update(update_temperature(
-                log_alpha=self.log_alpha, optimizer=self.temperature_optimizer,
-                log_prob=log_prob, target_entropy=self.target_entropy,
-            ))
-        else:
-            metrics["train/alpha"] = alpha
+        if (self.num_updates + 1) % cfg.actor_update_every == 0:
+            actor_metrics, log_prob = update_actor(
+                actor=self.actor, critic=self.critic, optimizer=self.actor_optimizer,
+                features=features.detach(), alpha=alpha, reduction=cfg.critic_reduction,
+                generator=self.generator,
+            )
+            metrics.update(actor_metrics)
+            if cfg.learn_temperature:
+                metrics.update(update_temperature(
+                    log_alpha=self.log_alpha, optimizer=self.temperature_optimizer,
+                    log_prob=log_prob, target_entropy=self.target_entropy,
+                ))
+        if "train/alpha" not in metrics:
+            metrics["train/alpha"] = self.alpha
         soft_update(self.critic_target, self.critic, cfg.tau)
         if self._encoder_trainable:
             soft_update(self.encoder_target, self.encoder, cfg.tau)

@@ -60,6 +60,11 @@ class SACConfig:
     utd_ratio: int = 1
     """Gradient updates per environment (chunk) step; used by the adaptation loop (dsrl_pi0: 20 in
     sim, 30 on the robot; ajwagen/dsrl 20; RLPD 20)."""
+    actor_update_every: int = 1
+    """The actor and the temperature take a step after every this many critic steps (the critic and
+    Polyak update run on every step). 1 is SAC's (SB3, dsrl_pi0); ``utd_ratio`` is REDQ's and RLPD's
+    (critic ``utd_ratio`` times per environment step, the actor once), which makes a UTD-20 learner
+    about twice as fast on a CPU (docs/results/learner.md)."""
     log_std_min: float = -20.0
     """Lower clamp of the actor's log sigma (paper: -20)."""
     log_std_max: float = 2.0
@@ -86,7 +91,7 @@ class SACConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite positive number, got {value}")
-        for name in ("batch_size", "replay_capacity", "num_critics", "utd_ratio"):
+        for name in ("batch_size", "replay_capacity", "num_critics", "utd_ratio", "actor_update_every"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0.0 <= self.gamma < 1.0:
