@@ -140,7 +140,8 @@ def measure(preset: str, rows: dict[str, np.ndarray], rounds: int, extras: list[
     if "bf16" in extras:
         contenders["unisteer bf16-autocast"] = make_ours(preset, rows, autocast_bf16=True)
     if "delayed" in extras:  # REDQ / RLPD: the actor and temperature once per DELAYED critic steps
-        contenders[f"unisteer fp32, actor every {DELAYED}"] = make_ours(preset, rows, actor_update_every=DELAYED)
+        delayed = make_ours(preset, rows, actor_update_every=DELAYED)
+        contenders[f"unisteer fp32, actor every {DELAYED}"] = delayed
     if "compile" in extras:
         fn = make_ours(preset, rows, compile=True)
         t0 = time.perf_counter()

@@ -13,9 +13,18 @@ from unisteer.adapt.metrics import read_metrics
 
 SMALL = dict(task="pick_spoon", episodes_per_round=4, warmup_episodes=2, eval_every_rounds=1)
 TIED = dict(
-    method="unisteer", noise_param="tied", reward="minus_one", discount="step", burst_updates=20,
-    utd_ratio=1, sft_updates_per_chunk=1, intervention_batch_fraction=0.5, backup_entropy=False,
-    total_env_steps=10_000, seed=4, **SMALL,
+    method="unisteer",
+    noise_param="tied",
+    reward="minus_one",
+    discount="step",
+    burst_updates=20,
+    utd_ratio=1,
+    sft_updates_per_chunk=1,
+    intervention_batch_fraction=0.5,
+    backup_entropy=False,
+    total_env_steps=10_000,
+    seed=4,
+    **SMALL,
 )
 
 
@@ -86,7 +95,13 @@ def test_intervention_buffer_holds_the_corrected_transitions(tied_run):
 def test_round_records_carry_learner_diagnostics(tied_run):
     _, run_dir, _ = tied_run
     rec = read_metrics(run_dir, "round")[0]
-    for key in ("diag/q_episode", "diag/mc_return", "train/num_updates", "train/update_seconds", "train/alpha"):
+    for key in (
+        "diag/q_episode",
+        "diag/mc_return",
+        "train/num_updates",
+        "train/update_seconds",
+        "train/alpha",
+    ):
         assert key in rec and np.isfinite(rec[key]), key
     assert rec["diag/mc_return"] <= 0.0  # -1 per chunk, 0 on success
 
@@ -121,7 +136,14 @@ def test_value_fit_is_the_discounted_return(tied_run):
 
 
 def test_bad_learner_settings_raise():
-    for bad in ({"noise_param": "diag"}, {"reward": "dense"}, {"discount": "episode"}, {"num_critics": 0},
-                {"critic_reduction": "max"}, {"intervention_batch_fraction": 1.5}, {"burst_updates": -1}):
+    for bad in (
+        {"noise_param": "diag"},
+        {"reward": "dense"},
+        {"discount": "episode"},
+        {"num_critics": 0},
+        {"critic_reduction": "max"},
+        {"intervention_batch_fraction": 1.5},
+        {"burst_updates": -1},
+    ):
         with pytest.raises(ValueError):
             AdaptConfig(**bad)

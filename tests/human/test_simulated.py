@@ -41,7 +41,8 @@ def _setup(env_seed: int = 0, **cfg):
 
 
 def test_small_disagreement_is_left_alone():
-    """The expert's plan with a fresh ~2.5 cm (std per axis) offset every chunk (the old rule fired at 3 cm mean
+    """The expert's plan with a fresh ~2.5 cm (std per axis) offset every chunk
+    (the old rule fired at 3 cm mean
     distance) makes progress: no takeover over the whole episode, and the task gets solved."""
     env, human = _setup(env_seed=3)
     expert = make_expert("pick_spoon")

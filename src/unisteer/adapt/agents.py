@@ -28,7 +28,9 @@ def load_run_agent(run_dir: Path) -> tuple[SteeredAgent, dict[str, Any]]:
         raise ValueError(f"{run_dir}: the run does not record its base policy directory")
     cfg = AdaptConfig.from_dict(ck["config"])
     steered = SteeredPolicy(
-        FlowMatchingPolicy.load(ck["policy_dir"]), execute_steps=cfg.execute_steps, noise_param=cfg.noise_param
+        FlowMatchingPolicy.load(ck["policy_dir"]),
+        execute_steps=cfg.execute_steps,
+        noise_param=cfg.noise_param,
     )
     agent = build_noise_agent(cfg, steered, sac=SACConfig.from_dict(ck["agent"]["config"]))
     agent.load_state_dict(ck["agent"])

@@ -204,7 +204,9 @@ class AdaptConfig:
             if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be None or >= 1, got {getattr(self, name)}")
         if not 0.0 <= self.intervention_batch_fraction <= 1.0:
-            raise ValueError(f"intervention_batch_fraction must be in [0, 1], got {self.intervention_batch_fraction}")
+            raise ValueError(
+                f"intervention_batch_fraction must be in [0, 1], got {self.intervention_batch_fraction}"
+            )
         for name in ("warmup_episodes", "sft_updates_per_chunk", "pure_human_per_round", "project_steps",
                      "burst_updates"):
             if int(getattr(self, name)) < 0:
@@ -212,7 +214,8 @@ class AdaptConfig:
         try:
             check_trials(self.eval_trials)
         except ValueError:
-            raise ValueError(f"eval_trials must be a positive multiple of 20, got {self.eval_trials}") from None
+            msg = f"eval_trials must be a positive multiple of 20, got {self.eval_trials}"
+            raise ValueError(msg) from None
         if not 0.0 <= self.ood_fraction <= 1.0:
             raise ValueError(f"ood_fraction must be in [0, 1], got {self.ood_fraction}")
         if not self.noise_bound > 0 or not self.sft_lr > 0 or not self.dagger_lr > 0:

@@ -19,9 +19,7 @@ def actor_obs_spec(steered: SteeredPolicy) -> dict[str, tuple[tuple[int, ...], t
     return {"state": ((int(steered.policy.config.state_dim),), np.float32)}
 
 
-def build_noise_agent(
-    cfg: AdaptConfig, steered: SteeredPolicy, *, sac: SACConfig | None = None
-) -> SACAgent:
+def build_noise_agent(cfg: AdaptConfig, steered: SteeredPolicy, *, sac: SACConfig | None = None) -> SACAgent:
     """The run's noise actor + critic ensemble.
 
     Args:

@@ -133,7 +133,10 @@ class Adaptation(RunBase):
     def _round_metrics(self) -> dict[str, float]:
         """``train/num_updates`` (SAC updates so far) and ``train/update_seconds`` (their wall time
         in this process; a resumed run counts from the resume)."""
-        return {"train/num_updates": float(self.agent.num_updates), "train/update_seconds": self.update_seconds}
+        return {
+            "train/num_updates": float(self.agent.num_updates),
+            "train/update_seconds": self.update_seconds,
+        }
 
     def _update(self) -> None:
         cfg = self.cfg
@@ -184,7 +187,8 @@ class Adaptation(RunBase):
         with torch.no_grad():
             obs = {"state": torch.as_tensor(np.stack([o["state"] for o, _, _ in rows]))}
             z = torch.stack([zz for _, zz, _ in rows]).float()
-            q = reduce_ensemble(self.agent.critic(self.agent.encoder(obs), z), self.agent.cfg.critic_reduction)
+            q_all = self.agent.critic(self.agent.encoder(obs), z)
+            q = reduce_ensemble(q_all, self.agent.cfg.critic_reduction)
         self.accumulate({
             "diag/q_episode": float(q.mean()),
             "diag/mc_return": float(np.mean(returns)),

@@ -331,9 +331,8 @@ class RunBase:
             st.round += 1
             train = {k: self._train_sums[k] / self._train_count[k] for k in self._train_sums}
             self._train_sums, self._train_count = {}, {}
-            self.logger.log(
-                "round", {"round": st.round, **rs.record(), **train, **self._round_metrics(), **self._clock(t0)}
-            )
+            record = {"round": st.round, **rs.record(), **train, **self._round_metrics(), **self._clock(t0)}
+            self.logger.log("round", record)
             if st.round % cfg.eval_every_rounds == 0 or st.env_steps >= cfg.total_env_steps:
                 self._evaluate(t0)
             st.wall_seconds += time.perf_counter() - t0

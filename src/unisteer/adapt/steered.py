@@ -88,7 +88,8 @@ class SteeredPolicy:
     def expand(self, z: torch.Tensor) -> torch.Tensor:
         """``(B, R, A)`` actor noise -> ``(B, H, A)`` decoder noise (a tied row is repeated)."""
         if z.ndim != 3 or z.shape[2] != self.action_dim or z.shape[1] not in (1, self.horizon):
-            raise ValueError(f"noise must be (B, 1 or {self.horizon}, {self.action_dim}), got {tuple(z.shape)}")
+            want = f"(B, 1 or {self.horizon}, {self.action_dim})"
+            raise ValueError(f"noise must be {want}, got {tuple(z.shape)}")
         return z.expand(-1, self.horizon, -1) if z.shape[1] != self.horizon else z
 
     def _state(self, obs: Mapping[str, Any]) -> torch.Tensor:
@@ -147,7 +148,9 @@ class SteeredPolicy:
         target = self.normalize_chunk(chunk)
         start = time.perf_counter()
         handle = fit_tied_noise if self.noise_param == "tied" else project_to_bound
-        handled, handled_mse = handle(self.decoder, res.noise, target, cond, bound, clip=clip, steps=project_steps)
+        handled, handled_mse = handle(
+            self.decoder, res.noise, target, cond, bound, clip=clip, steps=project_steps
+        )
         return BoundedTarget(res, handled, handled_mse, time.perf_counter() - start)
 
 

@@ -25,5 +25,6 @@ from unisteer.rl.sac import soft_update, td_target, update_actor, update_critic,
 __all__ = [
     "ActorOutput", "DemoBuffer", "EnsembleCritic", "ImageStateEncoder", "JournalError", "NoiseActor",
     "ReplayBuffer", "SACAgent", "SACConfig", "StateEncoder", "available_presets", "get_preset",
-    "reduce_ensemble", "sample_mixed", "soft_update", "td_target", "update_actor", "update_critic", "update_temperature",
+    "reduce_ensemble", "sample_mixed", "soft_update", "td_target", "update_actor", "update_critic",
+    "update_temperature",
 ]

@@ -103,7 +103,9 @@ class SACConfig:
         if not math.isfinite(self.target_entropy):
             raise ValueError(f"target_entropy must be finite, got {self.target_entropy}")
         if self.target_entropy_per_dim is not None and not math.isfinite(self.target_entropy_per_dim):
-            raise ValueError(f"target_entropy_per_dim must be finite or None, got {self.target_entropy_per_dim}")
+            raise ValueError(
+                f"target_entropy_per_dim must be finite or None, got {self.target_entropy_per_dim}"
+            )
         if not self.log_std_min < self.log_std_max:
             raise ValueError(f"need log_std_min < log_std_max, got {self.log_std_min}, {self.log_std_max}")
 
