@@ -63,7 +63,16 @@ def test_reduced_preset_end_to_end_and_resume(tmp_path, exp_runs_dir, capsys):
     # The learning-free reference was evaluated once, on the same protocol.
     (ref_file,) = (out / "reference").glob("pick_spoon-*.json")
     ref = json.loads(ref_file.read_text())
-    assert summary["zero_noise"]["pick_spoon"] == ref and 0.0 <= ref["overall"] <= 1.0
+    fractions = {k: ref[k] for k in ("id", "ood", "overall")}
+    assert summary["zero_noise"]["pick_spoon"] == fractions and 0.0 <= ref["overall"] <= 1.0
+    assert ref["counts"]["overall"] == [round(20 * ref["overall"]), 20]
+    # the runs' own z = 0 evaluation of the base policy (mode "mode") is that same evaluation
+    assert summary["modes"]["mode"]["initial"]["pick_spoon"] == pytest.approx(fractions)
+    for method in ("unisteer", "dsrl"):
+        for d in (r.run_dir(out) for r in plan.runs if r.method == method):
+            first = read_metrics(d, "eval")[0]
+            assert first["eval/policy"] == "base" and first["eval/headline"] == "mode"
+            assert {f"eval/{m}/overall_trials" for m in ("mode", "sample")} <= set(first)
     for method in ("unisteer", "dsrl"):
         dirs = [r.run_dir(out) for r in plan.runs if r.method == method]
         finals = [read_metrics(d, "eval")[-1] for d in dirs]
