@@ -3,7 +3,11 @@
 * a directory with ``config.json`` + ``model.safetensors`` (a :class:`FlowMatchingPolicy`):
   evaluated with ``z ~ N(0, I)``, i.e. the base policy;
 * an adaptation run directory (``checkpoint.pt``): the frozen base policy steered by the run's
-  noise actor (deterministic output ``b * tanh(mu(s))``).
+  noise actor (deterministic output ``b * tanh(mu(s))``), in the run's observation mode and actor
+  view (built by :mod:`unisteer.adapt.learner`, as the run built it).
+
+An image policy (``use_images``) must be evaluated with ``obs_mode="image"`` and a state policy
+with ``"state"``; a mismatch raises before any trial runs.
 """
 
 from __future__ import annotations
@@ -11,8 +15,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import torch
-
+from unisteer.adapt.checkpoint import load_checkpoint
 from unisteer.adapt.steered import SteeredAgent, SteeredPolicy
 from unisteer.policies import FlowMatchingPolicy
 
@@ -20,18 +23,14 @@ from unisteer.policies import FlowMatchingPolicy
 def load_run_agent(run_dir: Path) -> tuple[SteeredAgent, dict[str, Any]]:
     """The adapted policy of a run directory, and its checkpoint's counters."""
     from unisteer.adapt.config import AdaptConfig
-    from unisteer.adapt.learner import build_noise_agent
+    from unisteer.adapt.learner import build_noise_agent, steered_policy
     from unisteer.rl import SACConfig
 
-    ck = torch.load(Path(run_dir) / "checkpoint.pt", weights_only=False)
+    ck = load_checkpoint(Path(run_dir) / "checkpoint.pt")
     if not ck.get("policy_dir"):
         raise ValueError(f"{run_dir}: the run does not record its base policy directory")
     cfg = AdaptConfig.from_dict(ck["config"])
-    steered = SteeredPolicy(
-        FlowMatchingPolicy.load(ck["policy_dir"]),
-        execute_steps=cfg.execute_steps,
-        noise_param=cfg.noise_param,
-    )
+    steered = steered_policy(cfg, FlowMatchingPolicy.load(ck["policy_dir"]))
     agent = build_noise_agent(cfg, steered, sac=SACConfig.from_dict(ck["agent"]["config"]))
     agent.load_state_dict(ck["agent"])
 
@@ -41,13 +40,20 @@ def load_run_agent(run_dir: Path) -> tuple[SteeredAgent, dict[str, Any]]:
     return SteeredAgent(steered, noise_fn), ck["state"]
 
 
+def _check_mode(path: Path, agent: SteeredAgent, obs_mode: str) -> SteeredAgent:
+    mode = "image" if agent.steered.policy.config.use_images else "state"
+    if mode != obs_mode:
+        raise ValueError(f"{path} is a {mode}-mode policy; evaluate it with --obs-mode {mode}")
+    return agent
+
+
 def checkpoint_agent(*, task: str, arg: str | None, obs_mode: str, seed: int) -> SteeredAgent:  # noqa: ARG001
     """Factory registered as the ``checkpoint`` policy of :mod:`unisteer.eval.agents`."""
     path = Path(arg or "")
     if (path / "checkpoint.pt").exists():
-        return load_run_agent(path)[0]
+        return _check_mode(path, load_run_agent(path)[0], obs_mode)
     if (path / "config.json").exists() and (path / "model.safetensors").exists():
-        return SteeredAgent(SteeredPolicy(FlowMatchingPolicy.load(path)), seed=seed)
+        return _check_mode(path, SteeredAgent(SteeredPolicy(FlowMatchingPolicy.load(path)), seed=seed), obs_mode)
     raise ValueError(
         f"{path} is neither a policy checkpoint (config.json + model.safetensors) nor an "
         "adaptation run (checkpoint.pt)"

@@ -23,6 +23,8 @@ EVAL_MODES = ("mode", "sample")
 """How a method's policy is evaluated (``RunBase.eval_agent(mode)``): ``mode`` = the noise actor's
 mean ``b * tanh(mu(s))`` (DSRL, UniSteer), ``z = 0`` (base policy, DAgger's copy); ``sample`` = a
 draw from the actor, ``z ~ N(0, I)`` (base, DAgger)."""
+ACTOR_OBS = ("prefix", "cnn")
+"""What the noise actor reads in image mode (:attr:`AdaptConfig.actor_obs`)."""
 REWARDS = ("success", "minus_one")
 DISCOUNTS = ("chunk", "step")
 
@@ -167,7 +169,13 @@ class AdaptConfig:
     """Aggregate the human data with the 30 pretraining demonstrations (DAgger's D_0)."""
     # --- environment -------------------------------------------------------------------------
     obs_mode: str = "state"
-    """``state`` (object poses) or ``image`` (two cameras; the policy must be an image policy)."""
+    """``state`` (proprio + object poses) or ``image`` (the ``side`` and ``wrist`` cameras + proprio:
+    the run pretrains / loads an image policy, its own checkpoint directory)."""
+    actor_obs: str = "prefix"
+    """Image mode only: what the noise actor and critic read. ``prefix``: the frozen policy's cond
+    (its prefix embedding, computed once per chunk anyway) + proprio, as dsrl_pi0 reads pi0's;
+    ``cnn``: their own CNN over both cameras (the paper's [32]x4, strides [3, 2, 2, 2]) + proprio.
+    State mode always reads the normalised state vector. Costs: docs/results/actor_obs.md."""
     shift: bool = True
     """Adapt and evaluate under the task's deployment shift."""
 
@@ -179,6 +187,7 @@ class AdaptConfig:
             "schedule": (self.schedule, SCHEDULES),
             "supervision": (self.supervision, SUPERVISIONS),
             "obs_mode": (self.obs_mode, ("state", "image")),
+            "actor_obs": (self.actor_obs, ACTOR_OBS),
             "target_handling": (self.target_handling, TARGET_HANDLING),
             "sft_output": (self.sft_output, ("mean", "sample")),
             "eval_headline": (self.eval_headline, EVAL_MODES),
@@ -239,6 +248,7 @@ class AdaptConfig:
             self.policy_steps,
             self.demo_noise,
             self.demo_speed_jitter,
+            obs_mode=self.obs_mode,
         )
 
     def sac_overrides(self) -> dict[str, Any]:

@@ -92,8 +92,9 @@ class Adaptation(RunBase):
         if hi > lo and self.cfg.supervision != "direct":
             rows = {k: self.demo_buffer.data[k][lo:hi].copy() for k in self.rl_buffer.spec}
             if self.steered.noise_param == "full":
-                state = self.steered.policy.state_normalizer.unnormalize(torch.as_tensor(rows["obs/state"]))
-                cond = self.steered.decoder.encode({"state": state})
+                cond = self.steered.cond_from_actor_obs(
+                    {k.removeprefix("obs/"): v for k, v in rows.items() if k.startswith("obs/")}
+                )
                 res = self.steered.invert(
                     self.demo_buffer.data["action_h"][lo:hi],
                     cond,
@@ -185,7 +186,7 @@ class Adaptation(RunBase):
             returns.append(g)
         returns.reverse()
         with torch.no_grad():
-            obs = {"state": torch.as_tensor(np.stack([o["state"] for o, _, _ in rows]))}
+            obs = {k: torch.as_tensor(np.stack([o[k] for o, _, _ in rows])) for k in rows[0][0]}
             z = torch.stack([zz for _, zz, _ in rows]).float()
             q_all = self.agent.critic(self.agent.encoder(obs), z)
             q = reduce_ensemble(q_all, self.agent.cfg.critic_reduction)
@@ -241,9 +242,9 @@ class Adaptation(RunBase):
         human_chunks = policy_chunks = 0
         prev_human = False
         stored: list[tuple[dict[str, np.ndarray], torch.Tensor, float]] = []
+        cond = self.steered.encode(obs)  # once per chunk: the decoder's and (prefix) the actor's
+        actor_obs = self.steered.actor_obs(obs, cond=cond)
         while True:
-            actor_obs = self.steered.actor_obs(obs)
-            cond = self.steered.encode(obs)
             if warm:  # the base policy's N(0, I), in the actor's parametrisation
                 z = torch.randn((1, *self.steered.actor_noise_shape), generator=self.noise_gen)
             else:
@@ -261,7 +262,8 @@ class Adaptation(RunBase):
             else:
                 chunk, z_store = proposed, z[0]
             res = execute_chunk(self.env, chunk[: self.steered.execute_steps])
-            next_actor_obs = self.steered.actor_obs(res.obs)
+            next_cond = self.steered.encode(res.obs)
+            next_actor_obs = self.steered.actor_obs(res.obs, cond=next_cond)
             transition = dict(terminated=res.terminated, truncated=res.truncated)
             reward = self._chunk_reward(res.reward, res.terminated)
             if z_store is not None:
@@ -290,7 +292,7 @@ class Adaptation(RunBase):
             bar.update(res.steps)
             if not warm and len(self.rl_buffer) > 0:
                 self._update()
-            obs = res.obs
+            obs, cond, actor_obs = res.obs, next_cond, next_actor_obs
             if res.terminated or res.truncated:
                 break
         st.episodes += 1

@@ -5,6 +5,13 @@ The paper warms pi0 up on 30 demonstrations per task. Here the built-in
 demonstrations, recorded under the demonstration conditions (no deployment shift) from the ID
 region, and saved as a checkpoint. Everything is cached under ``runs/``: the demo store is
 appended to when it holds fewer episodes than asked for, and a finished checkpoint is reused.
+
+Observation modes (``PretrainSpec.obs_mode``): ``state`` fits the policy to the full state vector
+(proprio + object poses); ``image`` fits an image policy (``use_images``) to the two cameras
+(``side``, ``wrist``: ``(S, S, 3)`` uint8) plus proprio (end-effector pose + gripper, 7), from
+demonstrations recorded with the cameras on (their own store, ``<task><style>-image``; the
+episodes are the same, rendering does not change the physics). The mode is part of the checkpoint
+name, so state and image policies never collide.
 """
 
 from __future__ import annotations
@@ -13,7 +20,11 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
-from unisteer.policies import FlowMatchingPolicy, presets, train_policy
+import numpy as np
+
+from unisteer.policies import FlowMatchingPolicy, FlowMatchingPolicyConfig, presets, train_policy
+
+OBS_MODES = ("state", "image")
 
 
 @dataclass(frozen=True)
@@ -27,6 +38,7 @@ class PretrainSpec:
     steps: int | None = None  # None: the preset's train_steps
     demo_noise: float = 0.0  # the demonstrator's position noise std (m)
     demo_speed_jitter: float = 0.0  # per-episode demonstrator speed factor 1 + U(-j, j)
+    obs_mode: str = "state"  # "state" (object poses) or "image" (two cameras + proprio)
 
     def __post_init__(self) -> None:
         if self.n_demos < 1:
@@ -35,6 +47,8 @@ class PretrainSpec:
             raise ValueError(f"steps must be >= 1, got {self.steps}")
         if self.demo_noise < 0 or not 0 <= self.demo_speed_jitter < 1:
             raise ValueError("need demo_noise >= 0 and 0 <= demo_speed_jitter < 1")
+        if self.obs_mode not in OBS_MODES:
+            raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {self.obs_mode!r}")
 
     @property
     def demo_style(self) -> str:
@@ -46,7 +60,18 @@ class PretrainSpec:
     @property
     def name(self) -> str:
         steps = "" if self.steps is None else f"-s{self.steps}"
-        return f"{self.task}{self.demo_style}-{self.preset}-n{self.n_demos}-seed{self.seed}{steps}"
+        recipe = f"{self.task}{self.demo_style}{self.mode_suffix}"
+        return f"{recipe}-{self.preset}-n{self.n_demos}-seed{self.seed}{steps}"
+
+    @property
+    def mode_suffix(self) -> str:
+        """``''`` in state mode, ``'-image'`` in image mode (names the demos and the checkpoint)."""
+        return "" if self.obs_mode == "state" else f"-{self.obs_mode}"
+
+    def policy_config(self, state_dim: int) -> FlowMatchingPolicyConfig:
+        """The preset's policy config for this mode (``use_images`` in image mode)."""
+        extra = {"use_images": True} if self.obs_mode == "image" else {}
+        return presets.get(self.preset, state_dim=state_dim, **extra)
 
 
 def demos_dir(runs_dir: Path, task: str, style: str = "") -> Path:
@@ -62,7 +87,7 @@ def ensure_demos(spec: PretrainSpec, runs_dir: Path, *, progress: bool = True):
     """The first ``spec.n_demos`` episodes of the recipe's demo store, recording missing ones."""
     from unisteer.envs.demos import DemoStore, load_episodes, record_demos
 
-    root = demos_dir(runs_dir, spec.task, spec.demo_style)
+    root = demos_dir(runs_dir, spec.task, spec.demo_style + spec.mode_suffix)
     have = len(DemoStore(root).episodes) if (root / "manifest.json").exists() else 0
     if have < spec.n_demos:
         kwargs = {"action_noise": spec.demo_noise} if spec.demo_noise else None
@@ -74,8 +99,31 @@ def ensure_demos(spec: PretrainSpec, runs_dir: Path, *, progress: bool = True):
             progress=progress,
             expert_kwargs=kwargs,
             speed_jitter=spec.demo_speed_jitter,
+            obs_mode=spec.obs_mode,
         )
     return load_episodes(root)[: spec.n_demos]
+
+
+def training_pairs(
+    spec: PretrainSpec, episodes: list, horizon: int
+) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray] | None]:
+    """``(states (N, D) float32, chunks (N, H, 7) float32, images)`` of the demonstrations.
+
+    State mode: the full state vectors, ``images = None``. Image mode: the proprio part of the
+    state (the first ``PROPRIO_DIM`` entries, what the robot observes) and
+    ``{camera: (N, S, S, 3) uint8}`` aligned with the states, one frame per control step.
+    """
+    from unisteer.envs import PROPRIO_DIM
+    from unisteer.envs.demos import IMAGE_KEYS, chunk_dataset
+
+    states, chunks = chunk_dataset(episodes, horizon=horizon)
+    if spec.obs_mode == "state":
+        return states, chunks, None
+    missing = [i for i, ep in enumerate(episodes) if sorted(ep.images) != sorted(IMAGE_KEYS)]
+    if missing:
+        raise ValueError(f"image pretraining needs camera frames; episodes {missing[:5]} have none")
+    images = {k: np.concatenate([ep.images[k] for ep in episodes if len(ep)]) for k in IMAGE_KEYS}
+    return np.ascontiguousarray(states[:, :PROPRIO_DIM]), chunks, images
 
 
 def pretrain(
@@ -86,13 +134,11 @@ def pretrain(
     The directory holds ``model.safetensors`` + ``config.json`` (the policy) and ``pretrain.json``
     (the spec, the demonstrations used, and the initial / final training loss).
     """
-    from unisteer.envs.demos import chunk_dataset
-
     out = checkpoint_dir(runs_dir, spec)
     if not force and (out / "pretrain.json").exists():
         try:
             cached = FlowMatchingPolicy.load(out)
-            wanted = presets.get(spec.preset, state_dim=cached.config.state_dim).to_dict()
+            wanted = spec.policy_config(cached.config.state_dim).to_dict()
             # Compare the file itself: a field added since it was written must also retrain.
             if json.loads((out / "config.json").read_text()).get("config") == wanted:
                 return out
@@ -101,15 +147,16 @@ def pretrain(
             print(f"note: retraining {out} ({err})")
     episodes = ensure_demos(spec, runs_dir, progress=progress)
     horizon = presets.get(spec.preset, state_dim=1).horizon
-    states, chunks = chunk_dataset(episodes, horizon=horizon)
-    policy = FlowMatchingPolicy(presets.get(spec.preset, state_dim=states.shape[1]), seed=spec.seed)
+    states, chunks, images = training_pairs(spec, episodes, horizon)
+    policy = FlowMatchingPolicy(spec.policy_config(states.shape[1]), seed=spec.seed)
     result = train_policy(
-        policy, states, chunks, steps=spec.steps, seed=spec.seed, log_dir=out, progress=progress
+        policy, states, chunks, images=images, steps=spec.steps, seed=spec.seed, log_dir=out,
+        progress=progress,
     )
     policy.save(out)
     meta = {
         "spec": asdict(spec),
-        "demos": str(demos_dir(runs_dir, spec.task, spec.demo_style)),
+        "demos": str(demos_dir(runs_dir, spec.task, spec.demo_style + spec.mode_suffix)),
         "episodes": len(episodes),
         "pairs": int(states.shape[0]),
         "initial_loss": result.initial_loss,

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -21,11 +20,12 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
+from unisteer.adapt.checkpoint import load_checkpoint, save_checkpoint
 from unisteer.adapt.config import EVAL_MODES, AdaptConfig
 from unisteer.adapt.evaluation import eval_record, flow_agent
 from unisteer.adapt.metrics import MetricLogger, read_metrics
 from unisteer.adapt.pretrain import pretrain
-from unisteer.adapt.steered import SteeredPolicy
+from unisteer.adapt.learner import steered_policy
 from unisteer.envs import ID, OOD, make, task_class
 from unisteer.eval.protocol import Agent, evaluate
 from unisteer.human import SimulatedHuman
@@ -41,13 +41,6 @@ def policy_fingerprint(policy: torch.nn.Module) -> str:
         h.update(k.encode())
         h.update(v.detach().cpu().contiguous().numpy().tobytes())
     return h.hexdigest()
-
-
-def atomic_save(obj: Any, path: Path) -> None:
-    """``torch.save`` to a temporary file, then rename (a crash never leaves half a checkpoint)."""
-    tmp = path.with_suffix(".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
 
 
 @dataclass
@@ -171,10 +164,10 @@ class RunBase:
             policy = FlowMatchingPolicy.load(self.policy_dir)
         else:
             self.policy_dir = None
-        self.steered = SteeredPolicy(policy, execute_steps=cfg.execute_steps, noise_param=cfg.noise_param)
+        self.steered = steered_policy(cfg, policy)
         self.fingerprint = policy_fingerprint(policy)
         self.task_cls = task_class(cfg.task)
-        self.env = make(cfg.task, obs_mode=cfg.obs_mode, shift=cfg.shift)
+        self.env = make(cfg.task, obs_mode=cfg.obs_mode, shift=cfg.shift, image_size=self.image_size)
         self.human = (
             SimulatedHuman(cfg.task, cfg.human, horizon=self.steered.horizon) if cfg.uses_human else None
         )
@@ -218,6 +211,11 @@ class RunBase:
         return {}
 
     # ------------------------------------------------------------------ shared pieces
+    @property
+    def image_size(self) -> int:
+        """S of the cameras (image mode): the base policy's ``image_size``."""
+        return int(self.steered.policy.config.image_size)
+
     def accumulate(self, metrics: dict[str, float]) -> None:
         """Add update metrics to the round's running means."""
         for k, v in metrics.items():
@@ -257,6 +255,7 @@ class RunBase:
                 self.cfg.task,
                 flow_agent(self.steered, mode) if base else self.eval_agent(mode),
                 obs_mode=self.cfg.obs_mode,
+                image_size=self.image_size,
                 shift=self.cfg.shift,
                 seed=0,
                 n_trials=self.cfg.eval_trials,
@@ -277,7 +276,7 @@ class RunBase:
     def _checkpoint(self) -> None:
         self.state.metrics_offset = self.logger.path.stat().st_size
         self.state.demo_rows = self._persisted_rows()
-        atomic_save(
+        save_checkpoint(
             {
                 "config": self.cfg.to_dict(),
                 "state": asdict(self.state),
@@ -290,7 +289,7 @@ class RunBase:
         )
 
     def _load_checkpoint(self, path: Path) -> None:
-        ck = torch.load(path, weights_only=False)
+        ck = load_checkpoint(path)
         if ck["fingerprint"] != self.fingerprint:
             raise ValueError(f"{path}: the checkpoint was made with another base policy")
         if ck["config"] != self.cfg.to_dict():

@@ -4,8 +4,9 @@
 builds a graph through the policy's weights (they are frozen with ``requires_grad_(False)``), and
 it converts between the environment's units and the decoder's normalised action space:
 
-* observations: the environment's ``{"state": (D,) float32}``; the noise actor and critic see the
-  policy-normalised state (same statistics as the policy's encoder);
+* observations: the environment's ``{"state": (D,) float32}`` (state mode) or
+  ``{"state": (7,) float32 proprio, "side", "wrist": (S, S, 3) uint8}`` (image mode); the noise
+  actor and critic see :meth:`SteeredPolicy.actor_obs` (its keys: :attr:`SteeredPolicy.actor_view`);
 * noise ``z`` and decoded ``x``: ``(H, A)`` in normalised action units;
 * executed action chunks: ``(H, 7)`` in the environment's units (metres, radians, openness).
 """
@@ -30,6 +31,12 @@ NOISE_PARAMS = ("full", "tied")
 """How the noise actor's output maps onto the decoder's ``(H, A)`` initial noise: ``full`` (one
 entry per noise entry, ``H * A`` dims; ajwagen/dsrl) or ``tied`` (one ``A``-row repeated over the
 horizon, ``A`` dims; dsrl_pi0's ``np.repeat(noise[-1:], ...)``)."""
+
+ACTOR_OBS = ("prefix", "cnn")
+"""What the noise actor reads from an image policy's observation: ``prefix`` = the frozen policy's
+``cond: (C,)`` (its prefix embedding, computed once per chunk anyway) + normalised proprio;
+``cnn`` = the camera images ``(S, S, 3)`` uint8 (for the actor's own CNN) + normalised proprio.
+A state policy's actor always reads the normalised state (view ``state``)."""
 
 
 @dataclass
@@ -59,14 +66,24 @@ class SteeredPolicy:
             before the policy observes again (default: all ``H``).
         noise_param: ``full`` or ``tied`` (:data:`NOISE_PARAMS`): the shape of the noise the actor
             chooses, :attr:`actor_noise_shape`; :meth:`decode` accepts both.
+        actor_obs: ``prefix`` or ``cnn`` (:data:`ACTOR_OBS`), used with an image policy only.
     """
 
     def __init__(
-        self, policy: FlowMatchingPolicy, *, execute_steps: int | None = None, noise_param: str = "full"
+        self,
+        policy: FlowMatchingPolicy,
+        *,
+        execute_steps: int | None = None,
+        noise_param: str = "full",
+        actor_obs: str = "prefix",
     ) -> None:
         if noise_param not in NOISE_PARAMS:
             raise ValueError(f"noise_param must be one of {NOISE_PARAMS}, got {noise_param!r}")
+        if actor_obs not in ACTOR_OBS:
+            raise ValueError(f"actor_obs must be one of {ACTOR_OBS}, got {actor_obs!r}")
         self.noise_param = noise_param
+        self.actor_view = actor_obs if policy.config.use_images else "state"
+        """``state``, ``prefix`` or ``cnn``: which keys :meth:`actor_obs` returns."""
         self.policy = policy.eval().requires_grad_(False)
         self.decoder: FlowDecoder = policy.decoder()
         c = policy.config
@@ -96,11 +113,36 @@ class SteeredPolicy:
         state = torch.as_tensor(np.asarray(obs["state"], np.float32))
         return state.unsqueeze(0) if state.ndim == 1 else state
 
-    def actor_obs(self, obs: Mapping[str, Any]) -> dict[str, np.ndarray]:
-        """The noise actor's / critic's view of ``obs``: ``{"state": (D,) float32}`` normalised."""
+    def actor_obs(self, obs: Mapping[str, Any], *, cond: torch.Tensor | None = None) -> dict[str, np.ndarray]:
+        """The noise actor's / critic's view of one (unbatched) observation, by :attr:`actor_view`:
+
+        * ``state``: ``{"state": (D,) float32}``, normalised with the policy's statistics;
+        * ``prefix``: ``{"cond": (C,) float32, "state": (7,) float32}``, ``cond`` = :meth:`encode`
+          (pass the chunk's ``cond: (1, C)`` to skip a second encode);
+        * ``cnn``: ``{camera: (S, S, 3) uint8 for each camera, "state": (7,) float32}``.
+        """
         with torch.no_grad():
             s = self.policy.normalize_state(self._state(obs).to(self.policy.dtype))
-        return {"state": s.squeeze(0).float().numpy()}
+        out = {"state": s.squeeze(0).float().numpy()}
+        if self.actor_view == "prefix":
+            cond = self.encode(obs) if cond is None else cond
+            out["cond"] = cond.detach().reshape(-1).float().numpy()
+        elif self.actor_view == "cnn":
+            for cam in self.policy.config.camera_names:
+                out[cam] = np.asarray(obs[cam], np.uint8)
+        return out
+
+    def cond_from_actor_obs(self, actor_obs: Mapping[str, Any]) -> torch.Tensor:
+        """``cond: (B, C)`` for a batch of actor views (e.g. a buffer's ``obs/...`` rows, keys
+        without the prefix): the stored ``cond`` (``prefix``), else the state un-normalised (and
+        the cameras) encoded again."""
+        if self.actor_view == "prefix":
+            return torch.as_tensor(np.asarray(actor_obs["cond"])).to(self.policy.dtype)
+        state = self.policy.state_normalizer.unnormalize(torch.as_tensor(np.asarray(actor_obs["state"])))
+        obs: dict[str, Any] = {"state": state}
+        if self.actor_view == "cnn":
+            obs.update({cam: actor_obs[cam] for cam in self.policy.config.camera_names})
+        return self.decoder.encode(obs)
 
     def encode(self, obs: Mapping[str, Any]) -> torch.Tensor:
         """``cond: (B, C)`` for one observation (unbatched arrays) or a batch; once per chunk."""
@@ -174,5 +216,5 @@ class SteeredAgent:
         if self.noise_fn is None:
             z = torch.randn((1, *self.steered.noise_shape), generator=self.generator)  # N(0, I) over H x A
         else:
-            z = self.noise_fn(self.steered.actor_obs(obs))
+            z = self.noise_fn(self.steered.actor_obs(obs, cond=cond))
         return self.steered.decode(z, cond)[0, : self.steered.execute_steps]
