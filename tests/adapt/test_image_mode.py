@@ -14,7 +14,7 @@ import pytest
 import torch
 from tqdm.auto import tqdm
 
-from unisteer.adapt import AdaptConfig, Adaptation
+from unisteer.adapt import Adaptation, AdaptConfig
 from unisteer.adapt.agents import checkpoint_agent, load_run_agent
 from unisteer.adapt.pretrain import PretrainSpec, pretrain
 from unisteer.adapt.run import RoundStats

@@ -53,7 +53,8 @@ def checkpoint_agent(*, task: str, arg: str | None, obs_mode: str, seed: int) ->
     if (path / "checkpoint.pt").exists():
         return _check_mode(path, load_run_agent(path)[0], obs_mode)
     if (path / "config.json").exists() and (path / "model.safetensors").exists():
-        return _check_mode(path, SteeredAgent(SteeredPolicy(FlowMatchingPolicy.load(path)), seed=seed), obs_mode)
+        agent = SteeredAgent(SteeredPolicy(FlowMatchingPolicy.load(path)), seed=seed)
+        return _check_mode(path, agent, obs_mode)
     raise ValueError(
         f"{path} is neither a policy checkpoint (config.json + model.safetensors) nor an "
         "adaptation run (checkpoint.pt)"
