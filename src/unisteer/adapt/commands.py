@@ -24,7 +24,8 @@ def run_pretrain(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     spec = PretrainSpec(
-        args.task, args.n_demos, args.preset, args.seed, args.steps, args.demo_noise, args.demo_speed_jitter
+        args.task, args.n_demos, args.preset, args.seed, args.steps, args.demo_noise, args.demo_speed_jitter,
+        obs_mode=args.obs_mode,
     )
     out = pretrain(spec, runs_dir=args.runs, force=args.force, progress=not args.no_progress)
     print(json.dumps({"checkpoint": str(out), **json.loads((out / "pretrain.json").read_text())}))
@@ -44,7 +45,7 @@ def build_config(args: argparse.Namespace):
     """An :class:`AdaptConfig` from the flags and ``--set key=value`` overrides (``human.key=...``)."""
     from unisteer.adapt.config import AdaptConfig
 
-    data = AdaptConfig(task=args.task, method=args.method, seed=args.seed).to_dict()
+    data = AdaptConfig(task=args.task, method=args.method, seed=args.seed, obs_mode=args.obs_mode).to_dict()
     if args.budget is not None:
         data["total_env_steps"] = args.budget
     for item in args.set or []:
@@ -153,6 +154,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="per-episode speed factor 1+U(-j,j)",
     )
     p.add_argument("--force", action="store_true", help="retrain even if a checkpoint exists")
+    p.add_argument(
+        "--obs-mode", choices=("state", "image"), default="state",
+        help="state (object poses) or image (side + wrist cameras + proprio; its own checkpoint)",
+    )
     p.set_defaults(func=run_pretrain)
 
     a = sub.add_parser("adapt", help=f"adapt the frozen base policy online ({', '.join(METHODS)})")
@@ -160,6 +165,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--method", choices=METHODS, default="unisteer")
     a.add_argument("--seed", type=int, default=0)
     a.add_argument("--budget", type=int, default=None, help="interaction budget in env steps")
+    a.add_argument(
+        "--obs-mode", choices=("state", "image"), default="state",
+        help="state (object poses) or image (side + wrist cameras + proprio; pretrains an image "
+        "policy); what the noise actor reads in image mode: --set actor_obs=prefix|cnn",
+    )
     a.add_argument(
         "--set",
         action="append",
