@@ -70,7 +70,8 @@ def run_adapt(args: argparse.Namespace) -> int:
 
     torch.set_num_threads(args.threads)
     cfg = build_config(args)
-    out = args.out or Path(args.runs) / "adapt" / f"{cfg.task}-{cfg.method}-seed{cfg.seed}"
+    mode = "" if cfg.obs_mode == "state" else f"-{cfg.obs_mode}"
+    out = args.out or Path(args.runs) / "adapt" / f"{cfg.task}-{cfg.method}{mode}-seed{cfg.seed}"
     run = make_run(
         cfg,
         out,
@@ -178,7 +179,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--set human.off_course_distance=0.08",
     )
     a.add_argument(
-        "--out", type=Path, default=None, help="run directory (default runs/adapt/<task>-<method>-seed<seed>)"
+        "--out", type=Path, default=None,
+        help="run directory (default runs/adapt/<task>-<method>[-image]-seed<seed>)",
     )
     a.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     a.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events")
