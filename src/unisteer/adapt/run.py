@@ -23,9 +23,9 @@ from tqdm.auto import tqdm
 from unisteer.adapt.checkpoint import load_checkpoint, save_checkpoint
 from unisteer.adapt.config import EVAL_MODES, AdaptConfig
 from unisteer.adapt.evaluation import eval_record, flow_agent
+from unisteer.adapt.learner import steered_policy
 from unisteer.adapt.metrics import MetricLogger, read_metrics
 from unisteer.adapt.pretrain import pretrain
-from unisteer.adapt.learner import steered_policy
 from unisteer.envs import ID, OOD, make, task_class
 from unisteer.eval.protocol import Agent, evaluate
 from unisteer.human import SimulatedHuman

@@ -193,7 +193,7 @@ class ReplayBuffer:
             raise ValueError("buffer state has a different layout or capacity")
         size = int(state["size"])
         for k in self.spec:
-            self.data[k][:size] = state["data"][k]
+            self.data[k][:size] = np.asarray(state["data"][k])  # numpy, or tensors from a checkpoint
         self.ptr, self.size, self.num_added = int(state["ptr"]), size, int(state["num_added"])
         self.rng.bit_generator.state = state["rng"]
 
