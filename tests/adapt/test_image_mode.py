@@ -16,6 +16,8 @@ from tqdm.auto import tqdm
 
 from unisteer.adapt import Adaptation, AdaptConfig
 from unisteer.adapt.agents import checkpoint_agent, load_run_agent
+from unisteer.adapt.dagger import DAgger
+from unisteer.adapt.hg_dagger import HGDAgger
 from unisteer.adapt.pretrain import PretrainSpec, pretrain
 from unisteer.adapt.run import RoundStats
 from unisteer.envs import PROPRIO_DIM, make
@@ -102,3 +104,36 @@ def test_state_mode_rejects_an_image_policy(tmp_path, image_policy_dir):
     with pytest.raises(ValueError, match="image policy"):
         Adaptation(AdaptConfig(task="pick_spoon"), tmp_path / "r", policy=FlowMatchingPolicy.load(policy_dir),
                    progress=False)
+
+
+@pytest.mark.parametrize("method", ["dagger", "hg_dagger"])
+def test_action_space_methods_record_frames_and_fine_tune_on_them(tmp_path, image_policy_dir, method):
+    runs, _ = image_policy_dir
+    cfg = AdaptConfig(
+        task="pick_spoon", method=method, obs_mode="image", n_demos=SPEC["n_demos"],
+        policy_steps=SPEC["steps"], episodes_per_round=1, pure_human_per_round=1, dagger_steps_per_round=3,
+    )
+    cls = DAgger if method == "dagger" else HGDAgger
+    run = cls(cfg, tmp_path / "run", runs_dir=runs, progress=False)
+    try:
+        c = run.learner.config
+        assert run.demo_images["side"].shape == (len(run.demo_states), c.image_size, c.image_size, 3)
+        before = {k: v.clone() for k, v in run.learner.state_dict().items()}
+        bar = tqdm(disable=True)
+        if method == "dagger":
+            run._episode(RoundStats(), bar)
+        else:
+            run._episode(RoundStats(), run.learner_snapshot(), pure=True, bar=bar)
+        seg = run.episodes[0]
+        T = len(seg["actions"])
+        assert seg["states"].shape == (T, PROPRIO_DIM)
+        assert seg["wrist"].shape == (T, c.image_size, c.image_size, 3)
+        assert seg["wrist"].dtype == np.uint8 and not np.array_equal(seg["wrist"][0], seg["wrist"][-1])
+        run.fine_tune(method)
+        assert run._train_sums[f"{method}/grad_steps"] == 3
+        after = run.learner.state_dict()
+        assert any(not torch.equal(before[k], after[k]) for k in before)
+        with np.load(run.data_path) as data:  # persisted with its frames
+            assert data["side0"].shape == seg["side"].shape
+    finally:
+        run.close()

@@ -29,7 +29,7 @@ class DAgger(ActionSpaceRun):
     def _episode(self, rs: RoundStats, bar: tqdm) -> None:
         obs = self.start_episode()
         self.human.begin_episode(self.env, pure=True)
-        states: list[np.ndarray] = []
+        states: list[dict[str, np.ndarray]] = []  # execute_recorded records
         actions: list[np.ndarray] = []
         chunks = 0
         while True:

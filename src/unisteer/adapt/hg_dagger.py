@@ -41,7 +41,7 @@ class HGDAgger(ActionSpaceRun):
         st = self.state
         obs = self.start_episode()
         self.human.begin_episode(self.env, pure=pure)
-        states: list[np.ndarray] = []  # the takeover segment in progress
+        states: list[dict[str, np.ndarray]] = []  # the takeover segment in progress (records)
         actions: list[np.ndarray] = []
         human_chunks = policy_chunks = 0
         while True:
