@@ -43,7 +43,7 @@ def load_run_agent(run_dir: Path) -> tuple[SteeredAgent, dict[str, Any]]:
 def _check_mode(path: Path, agent: SteeredAgent, obs_mode: str) -> SteeredAgent:
     mode = "image" if agent.steered.policy.config.use_images else "state"
     if mode != obs_mode:
-        raise ValueError(f"{path} is a {mode}-mode policy; evaluate it with --obs-mode {mode}")
+        raise ValueError(f"{path} reads obs_mode={mode!r}; evaluate it with --obs-mode {mode}")
     return agent
 
 
