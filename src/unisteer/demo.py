@@ -20,7 +20,7 @@ def run_demo(args: argparse.Namespace) -> int:
         shutil.rmtree(out)  # the demo reruns the adaptation; demos and base policy stay cached
     ns = argparse.Namespace(task=args.task, method="unisteer", seed=0, budget=args.budget, set=args.set,
                             out=out, runs=args.runs, resume=False, no_progress=False, tensorboard=False,
-                            threads=args.threads)
+                            threads=args.threads, obs_mode="state")
     return run_adapt(ns)
 
 
