@@ -8,6 +8,7 @@ import numpy as np
 from tqdm import tqdm
 
 from unisteer.adapt import HGDAgger
+from unisteer.adapt.action_space import load_segments
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.metrics import read_metrics
 from unisteer.adapt.run import RoundStats, policy_fingerprint
@@ -62,8 +63,11 @@ def test_a_killed_hg_dagger_run_keeps_its_takeovers_and_resumes(tmp_path, base_p
     assert done > rows and rs.interventions > 0
     del run  # killed: no checkpoint, no close
     resumed = HGDAgger(cfg, tmp_path / "k", policy=base_policy, resume=True, progress=False)
-    assert len(resumed.episodes) == done and resumed.state.round == 1
+    # The takeovers after the checkpoint are moved aside (kept, not re-added: the replayed round
+    # makes its own); the run continues from the checkpoint's data.
+    aside = load_segments(tmp_path / "k" / "dagger_data.aside-1.npz", ())
+    assert len(aside) == done - rows and len(resumed.episodes) == rows and resumed.state.round == 1
     resumed.run(max_rounds=1)
     resumed.close()
-    assert resumed.state.round == 2 and len(resumed.episodes) >= done
+    assert resumed.state.round == 2 and len(resumed.episodes) >= rows
     assert len(read_metrics(tmp_path / "k", "round")) == 2

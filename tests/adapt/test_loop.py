@@ -11,6 +11,7 @@ import torch
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.loop import Adaptation
 from unisteer.adapt.metrics import read_metrics
+from unisteer.rl import DemoBuffer
 
 SMALL = dict(task="pick_spoon", episodes_per_round=4, warmup_episodes=2, eval_every_rounds=1)
 
@@ -154,14 +155,25 @@ def test_a_killed_run_keeps_every_completed_correction(tmp_path, base_policy):
     rs = RoundStats()
     from tqdm import tqdm
 
+    at_checkpoint = len(run.demo_buffer)
     run._episode(rs, pure=True, bar=tqdm(disable=True))
     done = len(run.demo_buffer)
-    assert rs.human_chunks > 0
+    assert rs.human_chunks > 0 and done > at_checkpoint
     del run  # killed: no checkpoint, no close
     resumed = Adaptation(cfg, tmp_path / "k", policy=base_policy, resume=True, progress=False)
-    assert len(resumed.demo_buffer) == done
-    assert len(resumed.rl_buffer) == resumed.state.chunks + rs.human_chunks
+    # The corrections written after the checkpoint are moved aside (not lost), not re-added: the
+    # replayed round regenerates them, and they are checked against the set-aside copies.
+    aside = DemoBuffer.from_journal(tmp_path / "k" / "demo_buffer.journal.aside-1", 100, resume=False)
+    assert len(aside) == done - at_checkpoint
+    assert len(resumed.demo_buffer) == at_checkpoint
+    assert len(resumed.rl_buffer) == resumed.state.chunks
+    resumed.run(max_rounds=1)
     resumed.close()
+    assert resumed.replay is None  # reported after the replayed round's checkpoint
+    events = [json.loads(line) for line in (tmp_path / "k" / "resume.jsonl").read_text().splitlines()]
+    assert [e["event"] for e in events] == ["resume", "replay_checked"]
+    assert events[1]["replay_matched"] == done - at_checkpoint
+    assert events[1]["replay_mismatched"] == events[1]["unreplayed"] == 0
 
 
 def test_non_empty_run_dir_needs_resume(tmp_path, base_policy):

@@ -25,11 +25,12 @@ import torch
 from tqdm.auto import tqdm
 
 from unisteer.adapt.learner import actor_obs_spec, build_noise_agent
-from unisteer.adapt.run import RoundStats, RunBase
+from unisteer.adapt.run import ReplayCheck, RoundStats, RunBase
 from unisteer.adapt.steered import SteeredAgent
 from unisteer.adapt.supervision import direct_update, sft_update
 from unisteer.envs import execute_chunk
 from unisteer.rl import DemoBuffer, ReplayBuffer, reduce_ensemble, sample_mixed
+from unisteer.rl.journal import rewind_journal
 
 NO_INVERSION = -1.0
 """``inversion_error`` of a demo row under direct action supervision (no noise target exists)."""
@@ -64,7 +65,19 @@ class Adaptation(RunBase):
         self.update_seconds = 0.0
 
     def _persisted_rows(self) -> int:
-        return len(self.demo_buffer)
+        return self.demo_buffer.num_added
+
+    def _set_aside(self, keep_rows: int) -> ReplayCheck:
+        path = self.run_dir / "demo_buffer.journal"
+        if not path.exists():
+            return ReplayCheck([])
+        rw = rewind_journal(path, keep_rows)
+        return ReplayCheck(
+            rw.records, rw.aside.name if rw.aside else None, rw.torn.name if rw.torn else None, rw.torn_bytes
+        )
+
+    def _watch_replay(self, check: ReplayCheck) -> None:
+        self.demo_buffer.journal.on_append = check.check
 
     def _extra_state(self) -> dict[str, Any]:
         return {
@@ -85,25 +98,8 @@ class Adaptation(RunBase):
         self.sft_optimizer.load_state_dict(ck["sft_optimizer"])
         self.noise_gen.set_state(ck["noise_gen"])
         self.burst_done = bool(ck["burst_done"])
-        # Corrections completed after the checkpoint are in the journal: keep them, and give them
-        # to the RL buffers too, with their RL noise (the exact inverse, recomputed from the stored
-        # a_h; for the tied parametrisation the stored in-bound row itself).
-        lo, hi = self.state.demo_rows, len(self.demo_buffer)
-        if hi > lo and self.cfg.supervision != "direct":
-            rows = {k: self.demo_buffer.data[k][lo:hi].copy() for k in self.rl_buffer.spec}
-            if self.steered.noise_param == "full":
-                cond = self.steered.cond_from_actor_obs(
-                    {k.removeprefix("obs/"): v for k, v in rows.items() if k.startswith("obs/")}
-                )
-                res = self.steered.invert(
-                    self.demo_buffer.data["action_h"][lo:hi],
-                    cond,
-                    method=self.cfg.supervision,
-                    iters=self.cfg.inversion_iters,
-                )
-                rows["z"] = res.noise.float().numpy()
-            self.rl_buffer.add_rows(rows)
-            self.intervention_buffer.add_rows(rows)
+        # The demo buffer holds the journal's rows up to the checkpoint (RunBase._rewind moved the
+        # later ones aside; the replayed round regenerates them), so every buffer is as it was.
 
     # ------------------------------------------------------------------ learning
     def _sft_step(self) -> None:

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -41,6 +43,76 @@ def policy_fingerprint(policy: torch.nn.Module) -> str:
         h.update(k.encode())
         h.update(v.detach().cpu().contiguous().numpy().tobytes())
     return h.hexdigest()
+
+
+def write_atomic(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def set_aside_tail(path: Path, offset: int) -> str | None:
+    """Move the bytes of ``path`` past ``offset`` to ``<name>.aside-<i>`` (fsync'ed), then atomically
+    replace ``path`` by its first ``offset`` bytes; returns the side file's name (``None`` if there
+    was nothing past ``offset``). ``ValueError`` if the file is shorter than ``offset``."""
+    if not path.exists():
+        if offset:
+            raise ValueError(f"{path} is missing but the checkpoint counted {offset} bytes of it")
+        return None
+    raw = path.read_bytes()
+    if len(raw) < offset:
+        raise ValueError(f"{path} has {len(raw)} bytes but the checkpoint counted {offset}")
+    if len(raw) == offset:
+        return None
+    i = 1
+    while (side := path.with_name(f"{path.name}.aside-{i}")).exists():
+        i += 1
+    for target, data in ((side, raw[offset:]), (path.with_name(path.name + ".tmp"), raw[:offset])):
+        with open(target, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+    os.replace(path.with_name(path.name + ".tmp"), path)
+    return side.name
+
+
+def same_record(a: dict[str, Any], b: dict[str, Any]) -> bool:
+    """Whether two persisted records (field name -> array) are bit-identical."""
+    return a.keys() == b.keys() and all(
+        np.asarray(a[k]).shape == np.asarray(b[k]).shape and np.array_equal(a[k], b[k]) for k in a
+    )
+
+
+@dataclass
+class ReplayCheck:
+    """The correction records a resume set aside (written after the checkpoint by the round that is
+    replayed), compared in order with the records the replayed round persists."""
+
+    expected: list[dict[str, Any]]
+    side_file: str | None = None
+    torn_file: str | None = None
+    torn_bytes: int = 0
+    matched: int = 0
+    mismatched: int = 0
+
+    def check(self, record: dict[str, Any]) -> None:
+        """Compare the next persisted record with the next set-aside one (past them: nothing)."""
+        i = self.matched + self.mismatched
+        if i < len(self.expected):
+            if same_record(dict(record), self.expected[i]):
+                self.matched += 1
+            else:
+                self.mismatched += 1
+
+    @property
+    def unreplayed(self) -> int:
+        return len(self.expected) - self.matched - self.mismatched
+
+    def record(self) -> dict[str, Any]:
+        return {"set_aside": len(self.expected), "side_file": self.side_file, "torn_file": self.torn_file,
+                "torn_bytes": self.torn_bytes, "replay_matched": self.matched,
+                "replay_mismatched": self.mismatched, "unreplayed": self.unreplayed}
 
 
 @dataclass
@@ -174,13 +246,16 @@ class RunBase:
         self.state = LoopState()
         self._train_sums: dict[str, float] = {}
         self._train_count: dict[str, int] = {}
+        self.replay: ReplayCheck | None = None
+        ck = self._open_checkpoint() if resume else None
+        if resume:  # before _build reads the persisted data: rewind it to the checkpoint
+            self.replay = self._rewind(ck)
         self._build(resume=resume)
-        ckpt = self.run_dir / "checkpoint.pt"
-        if resume and ckpt.exists():
-            self._load_checkpoint(ckpt)
-        elif resume:  # crashed before the first checkpoint: start over, keeping persisted corrections
-            (self.run_dir / "metrics.jsonl").unlink(missing_ok=True)
-        (self.run_dir / "config.json").write_text(cfg.to_json())
+        if ck is not None:
+            self._restore(ck)
+        if self.replay is not None:
+            self._watch_replay(self.replay)
+        write_atomic(self.run_dir / "config.json", cfg.to_json())
         self.logger = MetricLogger(self.run_dir, tensorboard=tensorboard)
 
     # ------------------------------------------------------------------ method hooks
@@ -205,6 +280,17 @@ class RunBase:
     def _persisted_rows(self) -> int:
         """Rows of correction data persisted outside the checkpoint (0 if none)."""
         return 0
+
+    def _set_aside(self, keep_rows: int) -> ReplayCheck:
+        """Keep the first ``keep_rows`` rows of the persisted correction data, move the rest (written
+        after the checkpoint, by the round that is now replayed) to a side file, and return them as
+        the records the replay is expected to regenerate. Called on resume before ``_build``."""
+        return ReplayCheck([])
+
+    def _watch_replay(self, check: ReplayCheck) -> None:
+        """Arrange for every record the method persists from now on to go through ``check.check``
+        (methods that persist through their own code call it there instead)."""
+        return None
 
     def _round_metrics(self) -> dict[str, float]:
         """Counters the method adds to every round record (e.g. its learner's update count)."""
@@ -288,21 +374,70 @@ class RunBase:
             self.run_dir / "checkpoint.pt",
         )
 
-    def _load_checkpoint(self, path: Path) -> None:
+    def _open_checkpoint(self) -> dict[str, Any] | None:
+        """The run's checkpoint (``None`` before the first one), checked against this run's base
+        policy and config, and ``config.json`` checked against the config (``ValueError``)."""
+        conf = self.run_dir / "config.json"
+        if conf.exists():
+            try:
+                saved = json.loads(conf.read_text())
+            except (UnicodeDecodeError, json.JSONDecodeError) as err:
+                raise ValueError(f"{conf}: not valid JSON ({err}); the run directory is damaged") from None
+            wanted = json.loads(self.cfg.to_json())
+            if not isinstance(saved, dict):
+                raise ValueError(f"{conf}: not an adaptation config; the run directory is damaged")
+            diff = sorted(k for k in set(saved) | set(wanted) if saved.get(k) != wanted.get(k))
+            if diff:
+                raise ValueError(f"{conf}: the run was made with another config (differs in {', '.join(diff)})")
+        path = self.run_dir / "checkpoint.pt"
+        if not path.exists():
+            return None
         ck = load_checkpoint(path)
-        if ck["fingerprint"] != self.fingerprint:
+        if ck.get("fingerprint") != self.fingerprint:
             raise ValueError(f"{path}: the checkpoint was made with another base policy")
         if ck["config"] != self.cfg.to_dict():
             raise ValueError(f"{path}: the checkpoint's config differs from the requested one")
+        return ck
+
+    def _rewind(self, ck: dict[str, Any] | None) -> ReplayCheck:
+        """Bring the run directory back to the checkpoint (to the start without one): the metrics
+        and the correction data written after it are moved to side files (never cut in place), and
+        the correction records are kept to check the replayed round against (``resume.jsonl``)."""
+        state = LoopState(**ck["state"]) if ck else LoopState()
+        metrics_aside = set_aside_tail(self.run_dir / "metrics.jsonl", state.metrics_offset)
+        check = self._set_aside(state.demo_rows)
+        if ck or metrics_aside or check.expected or check.torn_bytes:
+            event = {"event": "resume", "round": state.round, "env_steps": state.env_steps,
+                     **check.record(), "metrics_aside": metrics_aside}
+            with (self.run_dir / "resume.jsonl").open("a") as f:
+                f.write(json.dumps(event) + "\n")
+        if check.expected or check.torn_bytes:
+            torn = f"; a torn final record ({check.torn_bytes} bytes) moved to {check.torn_file}" if (
+                check.torn_bytes) else ""
+            print(f"resume from round {state.round}: {len(check.expected)} correction records written "
+                  f"since the last checkpoint moved to {check.side_file}, to be regenerated by the replayed "
+                  f"round{torn}", file=sys.stderr)
+        return check
+
+    def _restore(self, ck: dict[str, Any]) -> None:
         self.state = LoopState(**ck["state"])
         if self.human and ck["human"]:
             self.human.load_state_dict(ck["human"])
         self._load_extra_state(ck)
-        # Metrics logged after the checkpoint belong to the round that is now redone.
-        metrics = self.run_dir / "metrics.jsonl"
-        if metrics.exists():
-            with metrics.open("r+b") as f:
-                f.truncate(self.state.metrics_offset)
+
+    def _report_replay(self) -> None:
+        """After the replayed round's checkpoint: how the regenerated records matched the set-aside
+        ones (``resume.jsonl``; a one-line warning on any mismatch)."""
+        check, self.replay = self.replay, None
+        if check is None or not (check.expected or check.torn_bytes):
+            return
+        with (self.run_dir / "resume.jsonl").open("a") as f:
+            f.write(json.dumps({"event": "replay_checked", "round": self.state.round, **check.record()}) + "\n")
+        if check.mismatched or check.unreplayed:
+            print(f"{self.run_dir}: the replayed round regenerated {check.matched} of "
+                  f"{len(check.expected)} set-aside correction records identically ({check.mismatched} "
+                  f"differ, {check.unreplayed} not regenerated; the originals stay in {check.side_file})",
+                  file=sys.stderr)
 
     # ------------------------------------------------------------------ the run
     def run(self, *, max_rounds: int | None = None) -> dict[str, Any]:
@@ -337,6 +472,7 @@ class RunBase:
             st.wall_seconds += time.perf_counter() - t0
             t0 = time.perf_counter()
             self._checkpoint()
+            self._report_replay()
         bar.close()
         return self.finish()
 
@@ -358,9 +494,25 @@ class RunBase:
             "policy_sha256_before": self.fingerprint,
             "policy_sha256_after": after,
             "policy_frozen": after == self.fingerprint,
+            "resumes": self._resume_summary(),
         }
         (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
         return summary
+
+    def _resume_summary(self) -> dict[str, int]:
+        """Totals of ``resume.jsonl``: resumes, correction records set aside and how the replays
+        matched them, torn bytes moved aside (all 0 for a run never resumed)."""
+        path = self.run_dir / "resume.jsonl"
+        events = [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+        starts = [e for e in events if e["event"] == "resume"]
+        checks = [e for e in events if e["event"] == "replay_checked"]
+        return {
+            "resumes": len(starts),
+            "set_aside": sum(e["set_aside"] for e in starts),
+            "torn_bytes": sum(e["torn_bytes"] for e in starts),
+            "replay_matched": sum(e["replay_matched"] for e in checks),
+            "replay_mismatched": sum(e["replay_mismatched"] for e in checks),
+        }
 
     def close(self) -> None:
         self.logger.close()

@@ -1,10 +1,24 @@
 """Append-only on-disk journal of buffer rows (crash-safe growth of the demo buffer).
 
-File layout: the 8-byte magic ``b"USTJRNL1"``, then records, each an 8-byte little-endian payload
-length followed by the payload. Record 0 is a UTF-8 JSON header (the buffer's field layout);
-every further record is an uncompressed ``.npz`` of one ``add_rows`` call (flat field names,
-leading dimension N). Each append is flushed (and fsync'ed if asked), so at most the last record
-can be torn by a crash; :func:`read_journal` detects that and raises unless ``repair=True``.
+File layout (version 2): the 8-byte magic ``b"USTJRNL2"``, then records, each framed as
+
+    b"\\xabREC"   4 bytes      record marker (lets a reader tell a torn tail from mid-file damage)
+    length       8 bytes LE   payload length
+    crc32        4 bytes LE   zlib.crc32 of the payload
+    payload      length bytes
+
+Record 0 is a UTF-8 JSON header (the buffer's field layout); every further record is an
+uncompressed ``.npz`` of one ``add_rows`` call (flat field names, leading dimension N). Version 1
+files (magic ``b"USTJRNL1"``: an 8-byte length and the payload, no marker, no checksum) are still
+read, and appended to in their own format.
+
+Each append is flushed (and fsync'ed if asked), so a crash can tear at most the last record.
+:func:`scan_journal` tells the two kinds of damage apart: a bad record followed by no valid record
+is a *torn tail*; a bad record followed by valid ones is *corruption* and raises
+:class:`JournalError` naming the file and the byte offset. Nothing here ever cuts a file in place:
+a torn tail, or the records a resume rewinds, are first copied to a side file
+(``<name>.torn-<i>``, ``<name>.aside-<i>``, fsync'ed), then the journal is atomically replaced by
+its intact prefix.
 """
 
 from __future__ import annotations
@@ -13,36 +27,219 @@ import io
 import json
 import os
 import struct
-from collections.abc import Mapping
+import sys
+import zlib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-MAGIC = b"USTJRNL1"
+MAGIC_V1 = b"USTJRNL1"
+MAGIC = b"USTJRNL2"
+MARK = b"\xabREC"
 _LEN = struct.Struct("<Q")
+_HEAD = struct.Struct("<4sQI")  # marker, length, crc32
 
 
 class JournalError(RuntimeError):
-    """The journal is malformed, torn, or belongs to a buffer with another layout."""
+    """The journal is malformed, corrupt, torn, or belongs to a buffer with another layout."""
 
 
-def _frame(payload: bytes) -> bytes:
-    return _LEN.pack(len(payload)) + payload
+def _frame(payload: bytes, version: int = 2) -> bytes:
+    if version == 1:
+        return _LEN.pack(len(payload)) + payload
+    return _HEAD.pack(MARK, len(payload), zlib.crc32(payload)) + payload
+
+
+def _frame_at(raw: bytes, pos: int, version: int) -> int | None:
+    """End offset of a valid record starting at ``pos``, or ``None``."""
+    if version == 1:
+        if pos + _LEN.size > len(raw):
+            return None
+        (n,) = _LEN.unpack_from(raw, pos)
+        end = pos + _LEN.size + n
+        return end if end <= len(raw) else None
+    if pos + _HEAD.size > len(raw):
+        return None
+    mark, n, crc = _HEAD.unpack_from(raw, pos)
+    end = pos + _HEAD.size + n
+    if mark != MARK or end > len(raw) or zlib.crc32(raw[pos + _HEAD.size : end]) != crc:
+        return None
+    return end
+
+
+def _payload(raw: bytes, start: int, end: int, version: int) -> bytes:
+    return raw[start + (_LEN.size if version == 1 else _HEAD.size) : end]
+
+
+def _rows(record: Mapping[str, np.ndarray]) -> int:
+    return len(next(iter(record.values()))) if record else 0
+
+
+@dataclass
+class JournalScan:
+    """What :func:`scan_journal` found. ``starts[i]`` / ``ends[i]``: byte range of data record
+    ``i``; ``torn``: offset where a torn tail starts (``None`` if the file ends cleanly)."""
+
+    path: Path
+    raw: bytes
+    version: int
+    header: dict[str, Any]
+    header_end: int
+    records: list[dict[str, np.ndarray]] = field(default_factory=list)
+    starts: list[int] = field(default_factory=list)
+    ends: list[int] = field(default_factory=list)
+    torn: int | None = None
+
+    @property
+    def rows(self) -> int:
+        return sum(_rows(r) for r in self.records)
+
+
+def scan_journal(path: str | Path) -> JournalScan:
+    """Read and check every record of the journal at ``path`` (the file is not modified).
+
+    Raises :class:`JournalError` for a bad magic, a missing or unreadable header, and for
+    corruption in the middle (a bad record followed by valid ones), with the byte offset.
+    """
+    path = Path(path)
+    raw = path.read_bytes()
+    if raw.startswith(MAGIC):
+        version = 2
+    elif raw.startswith(MAGIC_V1):
+        version = 1
+    else:
+        raise JournalError(f"{path} is not a unisteer journal (bad magic)")
+    pos = len(MAGIC)
+    spans: list[tuple[int, int]] = []
+    torn = None
+    while pos < len(raw):
+        end = _frame_at(raw, pos, version)
+        if end is None:
+            later = _next_valid(raw, pos + 1) if version == 2 else None
+            if later is not None:
+                raise JournalError(
+                    f"{path}: corrupt record at byte {pos} (valid records follow at byte {later}); "
+                    "the file was left as it is"
+                )
+            torn = pos
+            break
+        spans.append((pos, end))
+        pos = end
+    if not spans:
+        raise JournalError(f"{path} has no header record")
+    try:
+        header = json.loads(_payload(raw, *spans[0], version).decode())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise JournalError(f"{path}: unreadable header record at byte {len(MAGIC)}: {err}") from None
+    scan = JournalScan(path, raw, version, header, spans[0][1], torn=torn)
+    for start, end in spans[1:]:
+        try:
+            with np.load(io.BytesIO(_payload(raw, start, end, version)), allow_pickle=False) as f:
+                scan.records.append({k: f[k] for k in f.files})
+        except (ValueError, OSError, EOFError) as err:  # a checksum-valid v2 record never gets here
+            raise JournalError(f"{path}: unreadable record at byte {start}: {err}") from None
+        scan.starts.append(start)
+        scan.ends.append(end)
+    return scan
+
+
+def _next_valid(raw: bytes, pos: int) -> int | None:
+    while (pos := raw.find(MARK, pos)) != -1:
+        if _frame_at(raw, pos, 2) is not None:
+            return pos
+        pos += 1
+    return None
+
+
+def _side_path(path: Path, kind: str) -> Path:
+    i = 1
+    while (p := path.with_name(f"{path.name}.{kind}-{i}")).exists():
+        i += 1
+    return p
+
+
+def _write_synced(path: Path, data: bytes) -> None:
+    with open(path, "wb") as f:
+        f.write(data)
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _replace_with_prefix(path: Path, raw: bytes, end: int) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    _write_synced(tmp, raw[:end])
+    os.replace(tmp, path)
+
+
+@dataclass
+class JournalRewind:
+    """What :func:`rewind_journal` moved aside: ``records`` (decoded) into ``aside``, and
+    ``torn_bytes`` of a torn tail into ``torn``."""
+
+    records: list[dict[str, np.ndarray]] = field(default_factory=list)
+    aside: Path | None = None
+    torn: Path | None = None
+    torn_bytes: int = 0
+
+
+def rewind_journal(path: str | Path, keep_rows: int) -> JournalRewind:
+    """Keep the first ``keep_rows`` rows of the journal at ``path`` and move the rest aside.
+
+    The complete records after them go to ``<name>.aside-<i>`` (itself a journal with the same
+    header), a torn tail to ``<name>.torn-<i>``; both are written and fsync'ed before the journal is
+    atomically replaced by its prefix, so a crash at any point loses nothing. Raises
+    :class:`JournalError` if the journal holds fewer rows than ``keep_rows`` or ``keep_rows`` falls
+    inside a record.
+    """
+    path = Path(path)
+    scan = scan_journal(path)
+    k, rows = 0, 0
+    while k < len(scan.records) and rows < keep_rows:
+        rows += _rows(scan.records[k])
+        k += 1
+    if rows != keep_rows:
+        raise JournalError(
+            f"{path} holds {scan.rows} rows but the checkpoint counted {keep_rows} (at a record boundary)"
+        )
+    keep_end = scan.ends[k - 1] if k else scan.header_end
+    out = JournalRewind(records=scan.records[k:])
+    if scan.torn is not None:
+        out.torn, out.torn_bytes = _side_path(path, "torn"), len(scan.raw) - scan.torn
+        _write_synced(out.torn, scan.raw[scan.torn :])
+    if out.records:
+        out.aside = _side_path(path, "aside")
+        magic = MAGIC if scan.version == 2 else MAGIC_V1
+        head = scan.raw[len(magic) : scan.header_end]
+        _write_synced(out.aside, magic + head + scan.raw[scan.starts[k] : scan.ends[-1]])
+    if keep_end < len(scan.raw):
+        _replace_with_prefix(path, scan.raw, keep_end)
+    return out
 
 
 class Journal:
-    """Writer. Creates ``path`` with ``header``, or appends to an existing journal whose header matches."""
+    """Writer. Creates ``path`` with ``header``, or appends to an existing journal whose header matches.
+
+    ``on_append``, if set, is called with every appended record (e.g. to compare a replayed round
+    with the records a resume set aside).
+    """
 
     def __init__(self, path: str | Path, header: Mapping[str, Any], *, fsync: bool = False) -> None:
         self.path = Path(path)
         self.fsync = fsync
+        self.on_append: Callable[[Mapping[str, np.ndarray]], None] | None = None
         if self.path.exists() and self.path.stat().st_size > 0:
-            existing, _, _ = read_journal(self.path)
-            if existing != dict(header):
-                raise JournalError(f"{self.path} was written for another buffer layout: {existing}")
+            scan = scan_journal(self.path)
+            if scan.torn is not None:
+                raise JournalError(f"{self.path}: torn final record at byte {scan.torn}; read it with repair=True")
+            if scan.header != dict(header):
+                raise JournalError(f"{self.path} was written for another buffer layout: {scan.header}")
+            self.version = scan.version
             self._f = open(self.path, "ab")  # noqa: SIM115 -- kept open for the buffer's lifetime
         else:
+            self.version = 2
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._f = open(self.path, "wb")  # noqa: SIM115
             self._f.write(MAGIC + _frame(json.dumps(dict(header), sort_keys=True).encode()))
@@ -57,8 +254,10 @@ class Journal:
         """Append one record holding ``rows`` (flat field name -> ``(N, ...)`` array)."""
         bio = io.BytesIO()
         np.savez(bio, **rows)
-        self._f.write(_frame(bio.getvalue()))
+        self._f.write(_frame(bio.getvalue(), self.version))
         self._flush()
+        if self.on_append is not None:
+            self.on_append(rows)
 
     def close(self) -> None:
         self._f.close()
@@ -67,38 +266,23 @@ class Journal:
 def read_journal(
     path: str | Path, *, repair: bool = False
 ) -> tuple[dict[str, Any], list[dict[str, np.ndarray]], int]:
-    """``(header, records, dropped_bytes)`` of the journal at ``path``.
+    """``(header, records, torn_bytes)`` of the journal at ``path``.
 
-    A torn final record raises :class:`JournalError`; with ``repair=True`` the file is truncated to
-    the last complete record and the number of dropped bytes is returned instead.
+    A torn final record raises :class:`JournalError`; with ``repair=True`` it is moved aside to
+    ``<name>.torn-<i>`` (the journal is then atomically replaced by its intact prefix, never cut in
+    place), a one-line message goes to stderr, and its size is returned. Corruption in the middle
+    always raises, naming the byte offset.
     """
     path = Path(path)
-    raw = path.read_bytes()
-    if not raw.startswith(MAGIC):
-        raise JournalError(f"{path} is not a unisteer journal (bad magic)")
-    pos = len(MAGIC)
-    payloads: list[bytes] = []
-    good_end = pos
-    while pos < len(raw):
-        if pos + _LEN.size > len(raw):
-            break
-        (n,) = _LEN.unpack_from(raw, pos)
-        if pos + _LEN.size + n > len(raw):
-            break
-        payloads.append(raw[pos + _LEN.size : pos + _LEN.size + n])
-        pos += _LEN.size + n
-        good_end = pos
-    dropped = len(raw) - good_end
-    if dropped:
+    scan = scan_journal(path)
+    dropped = 0
+    if scan.torn is not None:
+        dropped = len(scan.raw) - scan.torn
         if not repair:
-            raise JournalError(f"{path}: torn final record ({dropped} bytes); pass repair=True to drop it")
-        with open(path, "r+b") as f:
-            f.truncate(good_end)
-    if not payloads:
-        raise JournalError(f"{path} has no header record")
-    header = json.loads(payloads[0].decode())
-    records = []
-    for p in payloads[1:]:
-        with np.load(io.BytesIO(p), allow_pickle=False) as f:
-            records.append({k: f[k] for k in f.files})
-    return header, records, dropped
+            raise JournalError(f"{path}: torn final record ({dropped} bytes at byte {scan.torn}); "
+                               "pass repair=True to move it aside")
+        side = _side_path(path, "torn")
+        _write_synced(side, scan.raw[scan.torn :])
+        _replace_with_prefix(path, scan.raw, scan.torn)
+        print(f"{path}: torn final record ({dropped} bytes) moved aside to {side.name}", file=sys.stderr)
+    return scan.header, scan.records, dropped

@@ -1,0 +1,195 @@
+"""Resume soak: SIGKILL a real ``unisteer adapt`` run at random moments, resume it each time, and
+compare the result with a straight run of the same command.
+
+    OMP_NUM_THREADS=1 python benchmarks/soak_resume.py --kills 50 [--budget 3000] [--method unisteer]
+
+Each piece is ``unisteer adapt ... --resume`` in a subprocess, killed with SIGKILL after a delay
+drawn uniformly from ``[--min-delay, --max-delay]`` seconds (seeded; it may die while starting,
+acting, learning, evaluating, appending to the journal or writing the checkpoint). After
+``--kills`` kills the run is resumed once more and left to finish. Compared with the straight run:
+
+* correction records (``demo_buffer.journal`` rows, or ``dagger_data.npz`` segments): lost
+  (in the straight run, not in the killed one) and duplicated (more copies than in the straight
+  run), by exact content;
+* ``metrics.jsonl``: every record identical with the timing fields (keys with ``seconds``) left out.
+
+Prints a table and writes JSON (``--json``, default ``docs/results/soak_resume.json``). Bounded: every
+piece has a timeout and the number of kills is fixed; it stops by itself.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SMALL = ("episodes_per_round=3", "warmup_episodes=1", "eval_every_rounds=100")
+
+
+def adapt_command(out: Path, runs: Path, *, budget: int, method: str, seed: int,
+                  sets: tuple[str, ...] = SMALL) -> list[str]:
+    """The ``unisteer adapt`` command line of one piece (always ``--resume``: the first piece
+    starts the run, every later one continues it)."""
+    cmd = [sys.executable, "-m", "unisteer.cli", "adapt", "--task", "pick_spoon", "--method", method,
+           "--seed", str(seed), "--budget", str(budget), "--out", str(out), "--runs", str(runs),
+           "--no-progress", "--resume"]
+    for s in sets:
+        cmd += ["--set", s]
+    return cmd
+
+
+def run_to_end(cmd: list[str], log: Path, timeout: float) -> float:
+    """Run ``cmd`` to completion (``RuntimeError`` on failure); returns its wall seconds."""
+    start = time.perf_counter()
+    with log.open("ab") as f:
+        proc = subprocess.run(cmd, stdout=f, stderr=f, timeout=timeout, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} exited with {proc.returncode}; see {log}")
+    return time.perf_counter() - start
+
+
+def killed_run(cmd: list[str], log: Path, *, kills: int, min_delay: float, max_delay: float, seed: int,
+               timeout: float) -> list[dict[str, Any]]:
+    """Start ``cmd``, SIGKILL it after a random delay, ``kills`` times (a piece that finishes
+    before its kill ends the loop), then resume it to the end. Returns one record per piece."""
+    rng = np.random.default_rng(seed)
+    pieces = []
+    for _ in range(kills):
+        delay = float(rng.uniform(min_delay, max_delay))
+        with log.open("ab") as f:
+            proc = subprocess.Popen(cmd, stdout=f, stderr=f)
+            try:
+                rc = proc.wait(timeout=delay)
+                pieces.append({"delay_s": delay, "killed": False, "returncode": rc})
+                if rc != 0:
+                    raise RuntimeError(f"a piece exited with {rc}; see {log}")
+                return pieces
+            except subprocess.TimeoutExpired:
+                proc.send_signal(signal.SIGKILL)
+                proc.wait()
+                pieces.append({"delay_s": delay, "killed": True, "returncode": proc.returncode})
+    run_to_end(cmd, log, timeout)
+    pieces.append({"delay_s": None, "killed": False, "returncode": 0})
+    return pieces
+
+
+def correction_records(run_dir: Path) -> list[bytes]:
+    """Every persisted correction of a run, as exact bytes (journal rows or DAgger segments)."""
+    journal, data = run_dir / "demo_buffer.journal", run_dir / "dagger_data.npz"
+    out: list[bytes] = []
+    if journal.exists():
+        from unisteer.rl.journal import scan_journal
+
+        for rec in scan_journal(journal).records:
+            out += [b"".join(np.ascontiguousarray(rec[k][i]).tobytes() for k in sorted(rec))
+                    for i in range(len(next(iter(rec.values()))))]
+    elif data.exists():
+        from unisteer.adapt.action_space import load_segments
+
+        out += [b"".join(np.ascontiguousarray(s[k]).tobytes() for k in sorted(s))
+                for s in load_segments(data, ())]
+    return out
+
+
+def metrics_without_timing(run_dir: Path) -> list[dict[str, Any]]:
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    return [{k: v for k, v in r.items() if "seconds" not in k} for r in rows]
+
+
+def compare(straight: Path, killed: Path) -> dict[str, Any]:
+    """Lost / duplicated correction records and metric identity of ``killed`` against ``straight``."""
+    a, b = Counter(correction_records(straight)), Counter(correction_records(killed))
+    ma, mb = metrics_without_timing(straight), metrics_without_timing(killed)
+    differing = sum(x != y for x, y in zip(ma, mb)) + abs(len(ma) - len(mb))
+    summary = json.loads((killed / "summary.json").read_text()).get("resumes", {})
+    return {
+        "records_straight": sum(a.values()),
+        "records_killed": sum(b.values()),
+        "lost": sum((a - b).values()),
+        "duplicated": sum((b - a).values()),
+        "metric_records_straight": len(ma),
+        "metric_records_killed": len(mb),
+        "metric_records_differing": differing,
+        "metrics_identical": ma == mb,
+        "resume_summary": summary,
+        "side_files": sorted(p.name for p in killed.iterdir() if ".aside-" in p.name or ".torn-" in p.name),
+    }
+
+
+def soak(work: Path, runs: Path, *, kills: int, budget: int, method: str = "unisteer", seed: int = 0,
+         min_delay: float = 1.0, max_delay: float | None = None, kill_seed: int = 0,
+         sets: tuple[str, ...] = SMALL, timeout: float = 1800.0) -> dict[str, Any]:
+    """Straight run, then the killed run, then :func:`compare`. ``max_delay`` defaults to 1.5x the
+    straight run's wall time divided by its rounds, plus 6 s of start-up."""
+    work.mkdir(parents=True, exist_ok=True)
+    log = work / "soak.log"
+    straight, killed = work / "straight", work / "killed"
+    straight_s = run_to_end(adapt_command(straight, runs, budget=budget, method=method, seed=seed, sets=sets),
+                            log, timeout)
+    rounds = json.loads((straight / "summary.json").read_text())["rounds"]
+    if max_delay is None:
+        max_delay = 6.0 + 1.5 * straight_s / max(1, rounds)
+    start = time.perf_counter()
+    pieces = killed_run(adapt_command(killed, runs, budget=budget, method=method, seed=seed, sets=sets), log,
+                        kills=kills, min_delay=min_delay, max_delay=max_delay, seed=kill_seed, timeout=timeout)
+    return {
+        "command": " ".join(["unisteer", *adapt_command(Path("OUT"), Path("runs"), budget=budget,
+                                                        method=method, seed=seed, sets=sets)[3:]]),
+        "kills": sum(p["killed"] for p in pieces),
+        "pieces": pieces,
+        "delay_range_s": [min_delay, max_delay],
+        "straight_seconds": straight_s,
+        "killed_seconds": time.perf_counter() - start,
+        "rounds": rounds,
+        **compare(straight, killed),
+    }
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--kills", type=int, default=50)
+    p.add_argument("--budget", type=int, default=3000)
+    p.add_argument("--method", default="unisteer")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--kill-seed", type=int, default=0)
+    p.add_argument("--min-delay", type=float, default=1.0)
+    p.add_argument("--max-delay", type=float, default=None)
+    p.add_argument("--runs", type=Path, default=Path("runs"), help="cache of demos and base policies")
+    p.add_argument("--work", type=Path, default=Path("runs/bench/soak_resume"))
+    p.add_argument("--json", type=Path, default=Path("docs/results/soak_resume.json"))
+    args = p.parse_args()
+    if args.work.exists() and any(args.work.iterdir()):
+        raise SystemExit(f"{args.work} is not empty; remove it or pass another --work")
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    res = soak(args.work, args.runs, kills=args.kills, budget=args.budget, method=args.method,
+               seed=args.seed, min_delay=args.min_delay, max_delay=args.max_delay, kill_seed=args.kill_seed)
+    res["machine"] = f"{platform.node()} ({platform.processor() or platform.machine()}), shared"
+    res["work_dir"] = str(args.work)
+    print(f"resume soak: {args.method}, budget {args.budget}, {res['rounds']} rounds, "
+          f"{res['kills']} SIGKILLs at {args.min_delay:g}-{res['delay_range_s'][1]:.1f} s")
+    print("| | straight | killed and resumed |\n|---|---|---|")
+    print(f"| correction records | {res['records_straight']} | {res['records_killed']} |")
+    print(f"| lost / duplicated | | {res['lost']} / {res['duplicated']} |")
+    print(f"| metric records (timing aside) | {res['metric_records_straight']} | "
+          f"{res['metric_records_killed']} ({res['metric_records_differing']} differ) |")
+    print(f"| wall seconds | {res['straight_seconds']:.0f} | {res['killed_seconds']:.0f} |")
+    rs = res["resume_summary"]
+    print(f"resumes {rs.get('resumes')}, records set aside {rs.get('set_aside')}, regenerated identically "
+          f"{rs.get('replay_matched')}, differing {rs.get('replay_mismatched')}, torn bytes moved aside "
+          f"{rs.get('torn_bytes')}")
+    args.json.write_text(json.dumps(res, indent=1) + "\n")
+    ok = res["lost"] == 0 and res["duplicated"] == 0 and res["metrics_identical"]
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
