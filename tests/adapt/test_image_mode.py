@@ -99,6 +99,13 @@ def test_one_corrected_image_episode_then_reload(tmp_path, image_policy_dir, act
         run.close()
 
 
+def test_cnn_actor_needs_image_mode():
+    with pytest.raises(ValueError, match="obs_mode='image'"):
+        AdaptConfig(actor_obs="cnn")
+    with pytest.raises(ValueError, match="actor_obs must be one of"):
+        AdaptConfig(obs_mode="image", actor_obs="pixels")
+
+
 def test_state_mode_rejects_an_image_policy(tmp_path, image_policy_dir):
     _, policy_dir = image_policy_dir
     with pytest.raises(ValueError, match="image policy"):

@@ -199,6 +199,8 @@ class AdaptConfig:
         for name, (value, allowed) in checks.items():
             if value not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+        if self.actor_obs == "cnn" and self.obs_mode != "image":
+            raise ValueError("actor_obs='cnn' reads the cameras: it needs obs_mode='image'")
         for name in (
             "total_env_steps",
             "episodes_per_round",
