@@ -132,18 +132,6 @@ class SteeredPolicy:
                 out[cam] = np.asarray(obs[cam], np.uint8)
         return out
 
-    def cond_from_actor_obs(self, actor_obs: Mapping[str, Any]) -> torch.Tensor:
-        """``cond: (B, C)`` for a batch of actor views (e.g. a buffer's ``obs/...`` rows, keys
-        without the prefix): the stored ``cond`` (``prefix``), else the state un-normalised (and
-        the cameras) encoded again."""
-        if self.actor_view == "prefix":
-            return torch.as_tensor(np.asarray(actor_obs["cond"])).to(self.policy.dtype)
-        state = self.policy.state_normalizer.unnormalize(torch.as_tensor(np.asarray(actor_obs["state"])))
-        obs: dict[str, Any] = {"state": state}
-        if self.actor_view == "cnn":
-            obs.update({cam: actor_obs[cam] for cam in self.policy.config.camera_names})
-        return self.decoder.encode(obs)
-
     def encode(self, obs: Mapping[str, Any]) -> torch.Tensor:
         """``cond: (B, C)`` for one observation (unbatched arrays) or a batch; once per chunk."""
         unbatched = np.asarray(obs["state"]).ndim == 1
