@@ -1,0 +1,90 @@
+"""Resuming a damaged run directory fails with one line naming the file, and changes nothing on disk.
+
+The corruption table of issue 13: a journal cut short, random bytes in the middle of the journal,
+half a checkpoint, a garbage ``config.json``, a crafted pickle as the checkpoint.
+"""
+
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from unisteer.adapt.checkpoint import CheckpointError
+from unisteer.adapt.config import AdaptConfig
+from unisteer.adapt.loop import Adaptation
+from unisteer.policies import FlowMatchingPolicy
+from unisteer.rl.journal import JournalError, scan_journal
+
+CFG = AdaptConfig(method="unisteer", total_env_steps=10_000, seed=4, task="pick_spoon",
+                  episodes_per_round=3, warmup_episodes=1, eval_every_rounds=100)
+
+
+@pytest.fixture(scope="module")
+def finished(tmp_path_factory, base_policy_dir):
+    out = tmp_path_factory.mktemp("damaged") / "run"
+    run = Adaptation(CFG, out, policy=FlowMatchingPolicy.load(base_policy_dir), progress=False)
+    run.run(max_rounds=1)
+    run.close()
+    assert len(scan_journal(out / "demo_buffer.journal").records) > 0
+    return out
+
+
+class _Payload:
+    def __init__(self, marker):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def _cut_journal(d):
+    p = d / "demo_buffer.journal"
+    p.write_bytes(p.read_bytes()[:-5])
+
+
+def _scramble_journal(d):
+    p = d / "demo_buffer.journal"
+    raw = bytearray(p.read_bytes())
+    mid = len(raw) // 2
+    raw[mid : mid + 100] = np.random.default_rng(0).integers(0, 256, 100, dtype=np.uint8).tobytes()
+    p.write_bytes(bytes(raw))
+
+
+def _half_checkpoint(d):
+    p = d / "checkpoint.pt"
+    p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
+
+
+def _garbage_config(d):
+    (d / "config.json").write_text('{"task": "pick_spo')
+
+
+def _crafted_checkpoint(d):
+    torch.save({"config": {}, "state": {}, "agent": _Payload(d.parent / "pwned")}, d / "checkpoint.pt")
+
+
+CASES = {
+    "journal cut short": (_cut_journal, JournalError, "demo_buffer.journal"),
+    "random bytes mid-journal": (_scramble_journal, JournalError, "corrupt record at byte"),
+    "half checkpoint": (_half_checkpoint, CheckpointError, "checkpoint.pt"),
+    "garbage config": (_garbage_config, ValueError, "config.json"),
+    "crafted pickle": (_crafted_checkpoint, CheckpointError, "checkpoint.pt"),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_a_damaged_run_refuses_to_resume_and_keeps_its_files(case, finished, tmp_path, base_policy):
+    damage, error, needle = CASES[case]
+    d = tmp_path / "run"
+    shutil.copytree(finished, d)
+    damage(d)
+    before = {p.name: p.read_bytes() for p in d.iterdir()}
+    with pytest.raises(error) as err:
+        Adaptation(CFG, d, policy=base_policy, resume=True, progress=False)
+    msg = str(err.value)
+    assert needle in msg and "\n" not in msg, msg
+    assert {p.name: p.read_bytes() for p in d.iterdir()} == before  # nothing created, cut or rewritten
+    assert not (tmp_path / "pwned").exists()
