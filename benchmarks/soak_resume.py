@@ -109,7 +109,7 @@ def compare(straight: Path, killed: Path) -> dict[str, Any]:
     """Lost / duplicated correction records and metric identity of ``killed`` against ``straight``."""
     a, b = Counter(correction_records(straight)), Counter(correction_records(killed))
     ma, mb = metrics_without_timing(straight), metrics_without_timing(killed)
-    differing = sum(x != y for x, y in zip(ma, mb)) + abs(len(ma) - len(mb))
+    differing = sum(x != y for x, y in zip(ma, mb, strict=False)) + abs(len(ma) - len(mb))
     summary = json.loads((killed / "summary.json").read_text()).get("resumes", {})
     return {
         "records_straight": sum(a.values()),
@@ -140,7 +140,8 @@ def soak(work: Path, runs: Path, *, kills: int, budget: int, method: str = "unis
         max_delay = 6.0 + 1.5 * straight_s / max(1, rounds)
     start = time.perf_counter()
     pieces = killed_run(adapt_command(killed, runs, budget=budget, method=method, seed=seed, sets=sets), log,
-                        kills=kills, min_delay=min_delay, max_delay=max_delay, seed=kill_seed, timeout=timeout)
+                        kills=kills, min_delay=min_delay, max_delay=max_delay, seed=kill_seed,
+                        timeout=timeout)
     return {
         "command": " ".join(["unisteer", *adapt_command(Path("OUT"), Path("runs"), budget=budget,
                                                         method=method, seed=seed, sets=sets)[3:]]),

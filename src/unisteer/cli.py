@@ -10,6 +10,9 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from typing import NoReturn
+
+from unisteer.errors import UserError, one_line
 
 COMMAND_MODULES: tuple[str, ...] = (
     "unisteer.flow.commands",  # bench inversion
@@ -21,8 +24,25 @@ COMMAND_MODULES: tuple[str, ...] = (
 )
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose usage errors are one line (``unisteer adapt: error: ...``, exit 2);
+    its sub-parsers are of the same class."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message.splitlines()[0] if message else 'bad arguments'}\n")
+
+
+def user_errors() -> tuple[type[BaseException], ...]:
+    """The exceptions the entry point reports as one line with exit status 2: a
+    :class:`~unisteer.errors.UserError` and the errors of damaged run files."""
+    from unisteer.adapt.checkpoint import CheckpointError
+    from unisteer.rl.journal import JournalError
+
+    return (UserError, CheckpointError, JournalError)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="unisteer",
         description="Human-guided noise-space adaptation of frozen flow-matching robot policies.",
     )
@@ -33,8 +53,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one command. User errors (bad values, missing paths, unknown names, damaged run files)
+    print one line and return 2; every command validates its inputs before it creates anything.
+    Any other exception is an internal error and propagates with its traceback."""
     args = build_parser().parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except user_errors() as err:
+        print(f"unisteer {args.command}: error: {one_line(err)}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from unisteer.errors import UserError
 from unisteer.experiments.config import ExperimentPreset, paper_env_steps
 from unisteer.experiments.plan import build_plan
 from unisteer.experiments.presets import PRESETS, get_preset
@@ -94,7 +95,7 @@ def test_cli_set_applies_to_every_method_and_rejects_unknown_fields():
     assert common == {"noise_bound": 4.0, "temperature_lr": None}
     plan = build_plan(get_preset("quick", common=common))
     assert {r.config.noise_bound for r in plan.runs} == {4.0}
-    with pytest.raises(SystemExit, match="unknown AdaptConfig field 'bogus'"):
+    with pytest.raises(UserError, match="unknown AdaptConfig field 'bogus'"):
         _common_overrides(["bogus=1"])
-    with pytest.raises(SystemExit, match="key=value"):
+    with pytest.raises(UserError, match="key=value"):
         _common_overrides(["noise_bound"])

@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from unisteer.adapt.run import ReplayCheck, RunBase
+from unisteer.adapt.run import ReplayCheck, RunBase, RunDirError
 from unisteer.adapt.steered import SteeredAgent, SteeredPolicy
 from unisteer.envs import execute_chunk
 from unisteer.policies import FlowMatchingPolicy, train_policy
@@ -32,15 +32,16 @@ from unisteer.policies import FlowMatchingPolicy, train_policy
 
 def load_segments(path: Path, cameras: tuple[str, ...]) -> list[dict[str, np.ndarray]]:
     """The segments stored in ``path`` (``dagger_data.npz``: ``n``, then ``s<i>``, ``a<i>`` and
-    ``<camera><i>`` per segment ``i``); ``ValueError`` naming the file if it is unreadable."""
+    ``<camera><i>`` per segment ``i``); ``RunDirError`` naming the file if it is unreadable."""
     try:
         with np.load(path, allow_pickle=False) as data:
             return [
-                {"states": data[f"s{i}"], "actions": data[f"a{i}"], **{cam: data[f"{cam}{i}"] for cam in cameras}}
+                {"states": data[f"s{i}"], "actions": data[f"a{i}"],
+                 **{cam: data[f"{cam}{i}"] for cam in cameras}}
                 for i in range(int(data["n"]))
             ]
     except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as err:
-        raise ValueError(f"{path}: unreadable human data ({type(err).__name__}: {err})") from None
+        raise RunDirError(f"{path}: unreadable human data ({type(err).__name__}: {err})") from None
 
 
 def save_segments(path: Path, segments: list[dict[str, np.ndarray]], cameras: tuple[str, ...]) -> None:
@@ -99,13 +100,13 @@ class ActionSpaceRun(RunBase):
         path = self.run_dir / self.data_file
         if not path.exists():
             if keep_rows:
-                raise ValueError(f"{path} is missing but the checkpoint counted {keep_rows} segments")
+                raise RunDirError(f"{path} is missing but the checkpoint counted {keep_rows} segments")
             return ReplayCheck([])
         c = self.steered.policy.config
         cameras = c.camera_names if c.use_images else ()
         segments = load_segments(path, cameras)
         if len(segments) < keep_rows:
-            raise ValueError(f"{path} holds {len(segments)} segments but the checkpoint counted {keep_rows}")
+            raise RunDirError(f"{path} holds {len(segments)} segments but the checkpoint counted {keep_rows}")
         if len(segments) == keep_rows:
             return ReplayCheck([])
         i = 1

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import torch
 
+from unisteer.errors import UserError, nonneg_int, one_line, positive_int
+
 
 def _add_common(p: argparse.ArgumentParser) -> None:
     from unisteer.envs.registry import TASKS
@@ -51,35 +53,47 @@ def build_config(args: argparse.Namespace):
     for item in args.set or []:
         key, sep, value = item.partition("=")
         if not sep:
-            raise SystemExit(f"--set expects key=value, got {item!r}")
+            raise UserError(f"--set expects key=value, got {item!r}")
         target = data
         *parents, leaf = key.split(".")
         for name in parents:
             if name not in target or not isinstance(target[name], dict):
-                raise SystemExit(f"--set: unknown group {name!r} in {key!r}")
+                raise UserError(f"--set: unknown group {name!r} in {key!r}")
             target = target[name]
         if leaf not in target:
             known = sorted(f.name for f in fields(AdaptConfig))
-            raise SystemExit(f"--set: unknown field {key!r}; AdaptConfig fields: {known}")
+            raise UserError(f"--set: unknown field {key!r}; AdaptConfig fields: {known}")
         target[leaf] = _parse_value(value)
-    return AdaptConfig.from_dict(data)
+    try:
+        cfg = AdaptConfig.from_dict(data)
+    except (ValueError, TypeError) as err:
+        raise UserError(f"bad configuration: {one_line(err)}") from None
+    from unisteer.envs.registry import TASKS
+
+    if cfg.task not in TASKS:
+        raise UserError(f"unknown task {cfg.task!r}; known: {sorted(TASKS)}")
+    return cfg
 
 
 def run_adapt(args: argparse.Namespace) -> int:
     from unisteer.adapt import make_run
+    from unisteer.adapt.run import RunDirError
 
     torch.set_num_threads(args.threads)
     cfg = build_config(args)
     mode = "" if cfg.obs_mode == "state" else f"-{cfg.obs_mode}"
     out = args.out or Path(args.runs) / "adapt" / f"{cfg.task}-{cfg.method}{mode}-seed{cfg.seed}"
-    run = make_run(
-        cfg,
-        out,
-        runs_dir=args.runs,
-        resume=args.resume,
-        progress=not args.no_progress,
-        tensorboard=args.tensorboard,
-    )
+    try:
+        run = make_run(
+            cfg,
+            out,
+            runs_dir=args.runs,
+            resume=args.resume,
+            progress=not args.no_progress,
+            tensorboard=args.tensorboard,
+        )
+    except (RunDirError, FileExistsError) as err:
+        raise UserError(one_line(err)) from None
     try:
         summary = run.run()
     finally:
@@ -140,10 +154,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("pretrain", help="fit the frozen base policy to a task's demonstrations")
     _add_common(p)
-    p.add_argument("--n-demos", type=int, default=30)
+    p.add_argument("--n-demos", type=positive_int, default=30)
     p.add_argument("--preset", default="cpu", help="FlowMatchingPolicy preset (cpu, default)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--steps", type=int, default=None, help="gradient steps (default: the preset's)")
+    p.add_argument("--seed", type=nonneg_int, default=0)
+    p.add_argument("--steps", type=positive_int, default=None, help="gradient steps (default: the preset's)")
     recipe = AdaptConfig()  # the demonstration recipe that `unisteer adapt` pretrains with
     p.add_argument(
         "--demo-noise", type=float, default=recipe.demo_noise, help="demonstrator position noise std (m)"
@@ -164,8 +178,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     a = sub.add_parser("adapt", help=f"adapt the frozen base policy online ({', '.join(METHODS)})")
     _add_common(a)
     a.add_argument("--method", choices=METHODS, default="unisteer")
-    a.add_argument("--seed", type=int, default=0)
-    a.add_argument("--budget", type=int, default=None, help="interaction budget in env steps")
+    a.add_argument("--seed", type=nonneg_int, default=0)
+    a.add_argument("--budget", type=positive_int, default=None, help="interaction budget in env steps")
     a.add_argument(
         "--obs-mode", choices=("state", "image"), default="state",
         help="state (object poses) or image (side + wrist cameras + proprio; pretrains an image "

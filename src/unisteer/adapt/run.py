@@ -45,6 +45,11 @@ def policy_fingerprint(policy: torch.nn.Module) -> str:
     return h.hexdigest()
 
 
+class RunDirError(ValueError):
+    """A run directory that cannot be continued as asked: another config or base policy, a damaged
+    ``config.json``, data shorter than its checkpoint says. The message names the file."""
+
+
 def write_atomic(path: Path, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file and a rename."""
     tmp = path.with_name(path.name + ".tmp")
@@ -55,14 +60,14 @@ def write_atomic(path: Path, text: str) -> None:
 def set_aside_tail(path: Path, offset: int) -> str | None:
     """Move the bytes of ``path`` past ``offset`` to ``<name>.aside-<i>`` (fsync'ed), then atomically
     replace ``path`` by its first ``offset`` bytes; returns the side file's name (``None`` if there
-    was nothing past ``offset``). ``ValueError`` if the file is shorter than ``offset``."""
+    was nothing past ``offset``). ``RunDirError`` if the file is shorter than ``offset``."""
     if not path.exists():
         if offset:
-            raise ValueError(f"{path} is missing but the checkpoint counted {offset} bytes of it")
+            raise RunDirError(f"{path} is missing but the checkpoint counted {offset} bytes of it")
         return None
     raw = path.read_bytes()
     if len(raw) < offset:
-        raise ValueError(f"{path} has {len(raw)} bytes but the checkpoint counted {offset}")
+        raise RunDirError(f"{path} has {len(raw)} bytes but the checkpoint counted {offset}")
     if len(raw) == offset:
         return None
     i = 1
@@ -228,6 +233,8 @@ class RunBase:
         self.progress = progress
         if self.run_dir.exists() and any(self.run_dir.iterdir()) and not resume:
             raise FileExistsError(f"{self.run_dir} is not empty; pass resume=True (--resume) to continue it")
+        # A resumed run's files are checked before anything is created or pretrained.
+        ck = self._open_checkpoint() if resume else None
         self.run_dir.mkdir(parents=True, exist_ok=True)
         if policy is None:
             self.policy_dir: str | None = str(
@@ -246,8 +253,9 @@ class RunBase:
         self.state = LoopState()
         self._train_sums: dict[str, float] = {}
         self._train_count: dict[str, int] = {}
+        if ck is not None and ck.get("fingerprint") != self.fingerprint:
+            raise RunDirError(f"{self.run_dir / 'checkpoint.pt'}: made with another base policy")
         self.replay: ReplayCheck | None = None
-        ck = self._open_checkpoint() if resume else None
         if resume:  # before _build reads the persisted data: rewind it to the checkpoint
             self.replay = self._rewind(ck)
         self._build(resume=resume)
@@ -375,28 +383,27 @@ class RunBase:
         )
 
     def _open_checkpoint(self) -> dict[str, Any] | None:
-        """The run's checkpoint (``None`` before the first one), checked against this run's base
-        policy and config, and ``config.json`` checked against the config (``ValueError``)."""
+        """The run's checkpoint (``None`` before the first one), checked against this run's config,
+        and ``config.json`` checked against the config (:class:`RunDirError`); the base policy's
+        fingerprint is checked once the policy is loaded."""
         conf = self.run_dir / "config.json"
         if conf.exists():
             try:
                 saved = json.loads(conf.read_text())
             except (UnicodeDecodeError, json.JSONDecodeError) as err:
-                raise ValueError(f"{conf}: not valid JSON ({err}); the run directory is damaged") from None
+                raise RunDirError(f"{conf}: not valid JSON ({err}); the run directory is damaged") from None
             wanted = json.loads(self.cfg.to_json())
             if not isinstance(saved, dict):
-                raise ValueError(f"{conf}: not an adaptation config; the run directory is damaged")
+                raise RunDirError(f"{conf}: not an adaptation config; the run directory is damaged")
             diff = sorted(k for k in set(saved) | set(wanted) if saved.get(k) != wanted.get(k))
             if diff:
-                raise ValueError(f"{conf}: the run was made with another config (differs in {', '.join(diff)})")
+                raise RunDirError(f"{conf}: the run was made with another config (differs in: {diff})")
         path = self.run_dir / "checkpoint.pt"
         if not path.exists():
             return None
         ck = load_checkpoint(path)
-        if ck.get("fingerprint") != self.fingerprint:
-            raise ValueError(f"{path}: the checkpoint was made with another base policy")
         if ck["config"] != self.cfg.to_dict():
-            raise ValueError(f"{path}: the checkpoint's config differs from the requested one")
+            raise RunDirError(f"{path}: the checkpoint's config differs from the requested one")
         return ck
 
     def _rewind(self, ck: dict[str, Any] | None) -> ReplayCheck:
@@ -432,7 +439,8 @@ class RunBase:
         if check is None or not (check.expected or check.torn_bytes):
             return
         with (self.run_dir / "resume.jsonl").open("a") as f:
-            f.write(json.dumps({"event": "replay_checked", "round": self.state.round, **check.record()}) + "\n")
+            event = {"event": "replay_checked", "round": self.state.round, **check.record()}
+            f.write(json.dumps(event) + "\n")
         if check.mismatched or check.unreplayed:
             print(f"{self.run_dir}: the replayed round regenerated {check.matched} of "
                   f"{len(check.expected)} set-aside correction records identically ({check.mismatched} "

@@ -6,6 +6,8 @@ import argparse
 import json
 from pathlib import Path
 
+from unisteer.errors import nonneg_int, positive_int
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``demos`` sub-command."""
@@ -18,11 +20,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(one parquet file per episode + manifest.json; see docs/envs.md).",
     )
     p.add_argument("--task", required=True, choices=sorted(TASKS))
-    p.add_argument("--n", type=int, default=30, help="number of successful episodes to add (default 30)")
+    p.add_argument("--n", type=positive_int, default=30,
+                   help="number of successful episodes to add (default 30)")
     p.add_argument("--out", type=Path, default=None, help="store directory (default runs/demos/<task>)")
-    p.add_argument("--seed", type=int, default=0, help="base seed; attempt k resets with seed + k")
+    p.add_argument("--seed", type=nonneg_int, default=0, help="base seed; attempt k resets with seed + k")
     p.add_argument("--obs-mode", choices=("state", "image"), default="state", help="also store images")
-    p.add_argument("--image-size", type=int, default=84)
+    p.add_argument("--image-size", type=positive_int, default=84)
     p.add_argument("--shift", action="store_true", help="record under the deployment shift (default: off)")
     p.add_argument("--action-noise", type=float, default=0.0, help="expert position noise std (m)")
     p.add_argument("--no-progress", action="store_true")

@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from unisteer.errors import UserError, nonneg_int, one_line
+
 
 def trials_arg(text: str) -> int:
     """argparse type of ``--trials``: a positive multiple of 20 (a one-line usage error otherwise)."""
@@ -36,7 +38,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "or a checkpoint path (needs a registered 'checkpoint' loader)",
     )
     p.add_argument("--obs-mode", choices=("state", "image"), default="state")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument(
         "--trials",
         type=trials_arg,
@@ -57,7 +59,10 @@ def run(args: argparse.Namespace) -> int:
     from unisteer.eval.agents import load_policy
     from unisteer.eval.protocol import evaluate
 
-    agent = load_policy(args.policy, task=args.task, obs_mode=args.obs_mode, seed=args.seed)
+    try:
+        agent = load_policy(args.policy, task=args.task, obs_mode=args.obs_mode, seed=args.seed)
+    except (KeyError, FileNotFoundError, ValueError) as err:  # unknown name, missing path, not a policy
+        raise UserError(one_line(err)) from None
     overrides = {} if args.shift_scale is None else {"shift_scale": args.shift_scale}
     report = evaluate(
         args.task,

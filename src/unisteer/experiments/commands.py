@@ -10,6 +10,8 @@ from pathlib import Path
 
 import torch
 
+from unisteer.errors import UserError
+
 
 def _ints(text: str) -> tuple[int, ...]:
     try:
@@ -34,9 +36,9 @@ def _common_overrides(items: list[str]) -> dict:
     for item in items:
         key, sep, value = item.partition("=")
         if not sep:
-            raise SystemExit(f"--set expects key=value, got {item!r}")
+            raise UserError(f"--set expects key=value, got {item!r}")
         if key not in known:
-            raise SystemExit(f"--set: unknown AdaptConfig field {key!r}; known: {sorted(known)}")
+            raise UserError(f"--set: unknown AdaptConfig field {key!r}; known: {sorted(known)}")
         out[key] = _parse_value(value)
     return out
 

@@ -8,11 +8,15 @@ from pathlib import Path
 
 import torch
 
+from unisteer.errors import writable_file
+
 
 def add_inversion_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quick", action="store_true", help="small sizes (about a minute on 2 cores)")
-    p.add_argument("--json", dest="json_path", type=Path, default=None, help="write the figures as JSON here")
-    p.add_argument("--md", dest="md_path", type=Path, default=None, help="write the Markdown tables here")
+    p.add_argument("--json", dest="json_path", type=writable_file, default=None,
+                   help="write the figures as JSON here")
+    p.add_argument("--md", dest="md_path", type=writable_file, default=None,
+                   help="write the Markdown tables here")
     p.add_argument("--cache", type=Path, default=Path("runs/cache"), help="trained-policy cache")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: one core)")
     p.add_argument("--no-progress", action="store_true")

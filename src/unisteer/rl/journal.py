@@ -233,7 +233,9 @@ class Journal:
         if self.path.exists() and self.path.stat().st_size > 0:
             scan = scan_journal(self.path)
             if scan.torn is not None:
-                raise JournalError(f"{self.path}: torn final record at byte {scan.torn}; read it with repair=True")
+                raise JournalError(
+                    f"{self.path}: torn final record at byte {scan.torn}; read it with repair=True"
+                )
             if scan.header != dict(header):
                 raise JournalError(f"{self.path} was written for another buffer layout: {scan.header}")
             self.version = scan.version

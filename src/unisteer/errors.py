@@ -1,0 +1,63 @@
+"""User errors and the argparse types that catch them before anything runs.
+
+``unisteer``'s entry point (:mod:`unisteer.cli`) prints a :class:`UserError` — and the errors of
+damaged files, :class:`~unisteer.adapt.checkpoint.CheckpointError` and
+:class:`~unisteer.rl.journal.JournalError` — as one line and exits with status 2; any other
+exception is an internal error and keeps its traceback. This module imports nothing from the
+package, so every layer may use it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+
+class UserError(Exception):
+    """A bad value, a missing path or an unknown name given by the user (one line, exit 2)."""
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer >= 1."""
+    return _int_at_least(text, 1)
+
+
+def nonneg_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    return _int_at_least(text, 0)
+
+
+def _int_at_least(text: str, low: int) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < low:
+        raise argparse.ArgumentTypeError(f"must be >= {low}, got {value}")
+    return value
+
+
+def writable_file(text: str) -> Path:
+    """argparse type: a file path that can be written (its nearest existing ancestor is a writable
+    directory, and the path is not a directory); checked before a long job, nothing is created."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{path} is a directory")
+    if path.exists():
+        if not os.access(path, os.W_OK):
+            raise argparse.ArgumentTypeError(f"{path} is not writable")
+        return path
+    parent = path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir() or not os.access(parent, os.W_OK | os.X_OK):
+        raise argparse.ArgumentTypeError(f"cannot create {path}: {parent} is not a writable directory")
+    return path
+
+
+def one_line(err: BaseException) -> str:
+    """The first line of an exception's message (``KeyError`` without its quotes)."""
+    text = err.args[0] if isinstance(err, KeyError) and err.args else str(err)
+    lines = str(text).strip().splitlines()
+    return lines[0] if lines else type(err).__name__

@@ -1,0 +1,110 @@
+"""The ``unisteer`` error boundary: a table of bad commands, each a one-line error with exit
+status 2, run in an empty working directory that must stay empty (nothing is created before the
+inputs are validated). The long jobs behind the commands are replaced by tripwires, so a command
+that got past validation fails the test instead of running."""
+
+from __future__ import annotations
+
+import importlib
+
+import pytest
+import torch
+
+from unisteer.cli import main
+
+
+class _RanError(Exception):
+    pass
+
+
+def _tripwire(*args, **kwargs):
+    raise _RanError("a command got past validation and started its job")
+
+
+class _Payload:
+    def __reduce__(self):
+        return (open, ("pwned", "w"))
+
+
+def _setup_crafted(tmp):
+    (tmp / "evil").mkdir()
+    torch.save({"config": {}, "state": {}, "x": _Payload()}, tmp / "evil" / "checkpoint.pt")
+
+
+def _setup_garbage_config(tmp):
+    (tmp / "run").mkdir()
+    (tmp / "run" / "config.json").write_text("{not json")
+
+
+def _setup_nonempty(tmp):
+    (tmp / "run").mkdir()
+    (tmp / "run" / "notes.txt").write_text("keep me")
+
+
+def _setup_file(tmp):
+    (tmp / "afile").write_text("x")
+
+
+def _setup_dir(tmp):
+    (tmp / "adir").mkdir()
+
+
+A = ["adapt", "--task", "pick_spoon"]
+E = ["eval", "--task", "pick_spoon"]
+BAD = {
+    "adapt --budget -5": (A + ["--budget", "-5"], None),
+    "adapt --budget x": (A + ["--budget", "x"], None),
+    "adapt --seed -1": (A + ["--seed", "-1"], None),
+    "adapt --set noise_bound=-1": (A + ["--set", "noise_bound=-1"], None),
+    "adapt --set task=pick_fork": (A + ["--set", "task=pick_fork"], None),
+    "adapt --set nosuch=1": (A + ["--set", "nosuch=1"], None),
+    "adapt --set noise_bound": (A + ["--set", "noise_bound"], None),
+    "adapt --set episodes_per_round=0": (A + ["--set", "episodes_per_round=0"], None),
+    "adapt --set human.nosuch=1": (A + ["--set", "human.nosuch=1"], None),
+    "adapt --task pick_fork": (["adapt", "--task", "pick_fork"], None),
+    "adapt --method nosuch": (A + ["--method", "nosuch"], None),
+    "adapt --resume, garbage config.json": (A + ["--out", "run", "--resume"], _setup_garbage_config),
+    "adapt into a non-empty dir": (A + ["--out", "run"], _setup_nonempty),
+    "eval --seed -1": (E + ["--seed", "-1"], None),
+    "eval --policy /nonexistent": (E + ["--policy", "/nonexistent"], None),
+    "eval --policy <not a policy dir>": (E + ["--policy", "adir"], _setup_dir),
+    "eval --policy <crafted checkpoint>": (E + ["--policy", "evil"], _setup_crafted),
+    "eval --trials 7": (E + ["--trials", "7"], None),
+    "demos --n 0": (["demos", "--task", "pick_spoon", "--n", "0"], None),
+    "demos --n -3": (["demos", "--task", "pick_spoon", "--n", "-3"], None),
+    "demos --seed -1": (["demos", "--task", "pick_spoon", "--seed", "-1"], None),
+    "pretrain --n-demos 0": (["pretrain", "--task", "pick_spoon", "--n-demos", "0"], None),
+    "pretrain --steps -1": (["pretrain", "--task", "pick_spoon", "--steps", "-1"], None),
+    "ceiling --bounds -1": (["ceiling", "--task", "pick_spoon", "--bounds", "-1"], None),
+    "bench inversion --json <under a file>": (["bench", "inversion", "--json", "afile/x.json"], _setup_file),
+    "bench inversion --md <a directory>": (["bench", "inversion", "--md", "adir"], _setup_dir),
+    "experiment paper --preset nosuch": (["experiment", "paper", "--preset", "nosuch"], None),
+    "no command": ([], None),
+}
+
+
+JOBS = (("unisteer.adapt.run", "pretrain"), ("unisteer.adapt.pretrain", "pretrain"),
+        ("unisteer.eval.protocol", "evaluate"), ("unisteer.flow.benchmark", "run"),
+        ("unisteer.envs.demos", "record_demos"), ("unisteer.adapt.ceiling", "steering_ceiling"))
+
+
+@pytest.mark.parametrize("name", list(BAD))
+def test_bad_command_is_one_line_exit_2_and_creates_nothing(name, tmp_path, monkeypatch, capsys):
+    argv, setup = BAD[name]
+    monkeypatch.chdir(tmp_path)
+    for module, name in JOBS:
+        monkeypatch.setattr(importlib.import_module(module), name, _tripwire)
+    if setup:
+        setup(tmp_path)
+    capsys.readouterr()
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    try:
+        rc = main(argv)
+    except SystemExit as exit_:
+        rc = exit_.code
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert rc == 2, (rc, err)
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith("unisteer"), err
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
