@@ -247,7 +247,7 @@ def test_config_from_dict_rejects_unknown_keys():
 
 
 def test_presets():
-    assert set(presets.PRESETS) == {"cpu", "default"}
+    assert set(presets.PRESETS) == {"cpu", "default", "generalist"}
     assert presets.get("cpu").velocity_hidden == (256, 256, 256)
     assert presets.get("default", horizon=8).horizon == 8
     with pytest.raises(ValueError, match="unknown policy preset"):

@@ -27,7 +27,7 @@ def run_pretrain(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     spec = PretrainSpec(
         args.task, args.n_demos, args.preset, args.seed, args.steps, args.demo_noise, args.demo_speed_jitter,
-        obs_mode=args.obs_mode,
+        obs_mode=args.obs_mode, base=args.base,
     )
     out = pretrain(spec, runs_dir=args.runs, force=args.force, progress=not args.no_progress)
     print(json.dumps({"checkpoint": str(out), **json.loads((out / "pretrain.json").read_text())}))
@@ -172,6 +172,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--obs-mode", choices=("state", "image"), default="state",
         help="state (object poses) or image (side + wrist cameras + proprio; its own checkpoint)",
+    )
+    p.add_argument(
+        "--base", choices=("task", "generalist"), default="task",
+        help="task: fit the demos alone; generalist: warm the multi-task generalist up on them "
+        "(pretrains the generalist on the simulated corpus first if it is not cached)",
     )
     p.set_defaults(func=run_pretrain)
 

@@ -48,7 +48,12 @@ class AdaptConfig:
     policy_seed: int = 0
     """Seed of the base policy's pretraining (fixed across adaptation seeds: one frozen policy)."""
     policy_steps: int | None = None
-    """Pretraining gradient steps (None: the preset's ``train_steps``)."""
+    """Pretraining gradient steps (None: the preset's ``train_steps``; with ``base="generalist"``
+    the warm-up's, default ``unisteer.adapt.generalist.WARMUP_STEPS``)."""
+    base: str = "task"
+    """The frozen base policy: ``task`` (fitted to the ``n_demos`` demonstrations alone, preset
+    ``policy_preset``) or ``generalist`` (the multi-task generalist pretrained on the simulated
+    corpus, warmed up on the same demonstrations; docs/policy.md "The generalist")."""
     demo_noise: float = 0.002
     """Position noise std (m) of the demonstrator that records the pretraining demos."""
     demo_speed_jitter: float = 0.3
@@ -187,6 +192,7 @@ class AdaptConfig:
             "schedule": (self.schedule, SCHEDULES),
             "supervision": (self.supervision, SUPERVISIONS),
             "obs_mode": (self.obs_mode, ("state", "image")),
+            "base": (self.base, ("task", "generalist")),
             "actor_obs": (self.actor_obs, ACTOR_OBS),
             "target_handling": (self.target_handling, TARGET_HANDLING),
             "sft_output": (self.sft_output, ("mean", "sample")),
@@ -251,6 +257,7 @@ class AdaptConfig:
             self.demo_noise,
             self.demo_speed_jitter,
             obs_mode=self.obs_mode,
+            base=self.base,
         )
 
     def sac_overrides(self) -> dict[str, Any]:

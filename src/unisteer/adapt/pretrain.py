@@ -12,6 +12,11 @@ Observation modes (``PretrainSpec.obs_mode``): ``state`` fits the policy to the 
 demonstrations recorded with the cameras on (their own store, ``<task><style>-image``; the
 episodes are the same, rendering does not change the physics). The mode is part of the checkpoint
 name, so state and image policies never collide.
+
+Bases (``PretrainSpec.base``): ``task`` fits a policy to the demonstrations alone; ``generalist``
+warms the multi-task generalist (pretrained once on the simulated corpus,
+:mod:`unisteer.adapt.generalist`) up on the same demonstrations; its checkpoint name carries
+``-warmup-<generalist name>``.
 """
 
 from __future__ import annotations
@@ -25,6 +30,9 @@ import numpy as np
 from unisteer.policies import FlowMatchingPolicy, FlowMatchingPolicyConfig, presets, train_policy
 
 OBS_MODES = ("state", "image")
+BASES = ("task", "generalist")
+"""``task``: a policy fitted to the task's demonstrations alone; ``generalist``: the multi-task
+generalist (:mod:`unisteer.adapt.generalist`) warmed up on them."""
 
 
 @dataclass(frozen=True)
@@ -39,6 +47,7 @@ class PretrainSpec:
     demo_noise: float = 0.0  # the demonstrator's position noise std (m)
     demo_speed_jitter: float = 0.0  # per-episode demonstrator speed factor 1 + U(-j, j)
     obs_mode: str = "state"  # "state" (object poses) or "image" (two cameras + proprio)
+    base: str = "task"  # "task" (demos only) or "generalist" (the generalist warmed up on the demos)
 
     def __post_init__(self) -> None:
         if self.n_demos < 1:
@@ -49,6 +58,8 @@ class PretrainSpec:
             raise ValueError("need demo_noise >= 0 and 0 <= demo_speed_jitter < 1")
         if self.obs_mode not in OBS_MODES:
             raise ValueError(f"obs_mode must be one of {OBS_MODES}, got {self.obs_mode!r}")
+        if self.base not in BASES:
+            raise ValueError(f"base must be one of {BASES}, got {self.base!r}")
 
     @property
     def demo_style(self) -> str:
@@ -61,6 +72,10 @@ class PretrainSpec:
     def name(self) -> str:
         steps = "" if self.steps is None else f"-s{self.steps}"
         recipe = f"{self.task}{self.demo_style}{self.mode_suffix}"
+        if self.base == "generalist":  # the preset is the generalist's (GeneralistSpec)
+            from unisteer.adapt.generalist import warmup_name
+
+            return warmup_name(self)
         return f"{recipe}-{self.preset}-n{self.n_demos}-seed{self.seed}{steps}"
 
     @property
@@ -134,6 +149,12 @@ def pretrain(
     The directory holds ``model.safetensors`` + ``config.json`` (the policy) and ``pretrain.json``
     (the spec, the demonstrations used, and the initial / final training loss).
     """
+    if spec.base == "generalist":
+        from unisteer.adapt.generalist import warm_up
+
+        if force:
+            raise ValueError("force=True retrains task policies only; delete the warm-up directory instead")
+        return warm_up(spec, runs_dir=runs_dir, progress=progress)
     out = checkpoint_dir(runs_dir, spec)
     if not force and (out / "pretrain.json").exists():
         try:

@@ -20,6 +20,9 @@ from typing import Any
 from unisteer.policies.encoders import conv_output_size
 from unisteer.policies.layers import ACTIVATIONS
 
+GENERALIST_FIELDS = ("task_names", "task_state_dims", "task", "task_embed_dim")
+"""Config fields that only a generalist uses (left out of a single-task policy's dict)."""
+
 
 @dataclass
 class FlowMatchingPolicyConfig:
@@ -33,7 +36,20 @@ class FlowMatchingPolicyConfig:
     num_steps: int = 10
     """K, Euler steps of the decoder (pi0 uses 10)."""
     state_dim: int = 32
-    """D, the state vector; with ``use_images`` it is the robot's proprioception."""
+    """D, the state vector; with ``use_images`` it is the robot's proprioception. A generalist
+    bound to a task: that task's D; an unbound generalist: the common width ``max(task_state_dims)``."""
+    # --- generalist (one policy for several tasks, conditioned on a task token) --------------
+    task_names: tuple[str, ...] = ()
+    """The task-token vocabulary (one learned embedding per name); empty: a single-task policy."""
+    task_state_dims: tuple[int, ...] = ()
+    """Each task's state width D_k (same order as ``task_names``); states are zero-padded to the
+    largest, with a mask of the valid entries, in the observation prefix."""
+    task: str | None = None
+    """The task this generalist acts on (its token; ``obs['state']`` has that task's D_k entries).
+    None: unbound (training on every task): ``obs`` carries ``task_id: (B,)`` int and states padded
+    to ``max(task_state_dims)``."""
+    task_embed_dim: int = 16
+    """Width of the learned task embedding (generalists only)."""
     # --- images -------------------------------------------------------------------------------
     use_images: bool = False
     """Read RGB cameras ``camera_names`` as ``(B, S, S, 3)`` uint8 besides the state."""
@@ -92,7 +108,10 @@ class FlowMatchingPolicyConfig:
     """Global gradient-norm clip (<= 0 disables)."""
 
     def __post_init__(self) -> None:
-        for name in ("camera_names", "cnn_features", "cnn_strides", "encoder_hidden", "velocity_hidden"):
+        for name in (
+            "camera_names", "cnn_features", "cnn_strides", "encoder_hidden", "velocity_hidden",
+            "task_names", "task_state_dims",
+        ):
             setattr(self, name, tuple(getattr(self, name)))
         positive = (
             "horizon",
@@ -127,6 +146,7 @@ class FlowMatchingPolicyConfig:
                 raise ValueError("cnn_features and cnn_strides must be non-empty and of equal length")
             if conv_output_size(self.image_size, self.cnn_strides) < 1:
                 raise ValueError(f"image_size {self.image_size} is too small for strides {self.cnn_strides}")
+        self._check_generalist()
         if self.image_latent_dim is not None and self.image_latent_dim < 1:
             raise ValueError(f"image_latent_dim must be None or >= 1, got {self.image_latent_dim}")
         if not 0 < self.time_min_period < self.time_max_period:
@@ -140,10 +160,50 @@ class FlowMatchingPolicyConfig:
         if self.warmup_steps < 0 or not 0 <= self.min_lr_ratio <= 1:
             raise ValueError("need warmup_steps >= 0 and 0 <= min_lr_ratio <= 1")
 
+    def _check_generalist(self) -> None:
+        if not self.task_names:
+            if self.task_state_dims or self.task is not None:
+                raise ValueError("task_state_dims and task need task_names (a generalist)")
+            return
+        if len(set(self.task_names)) != len(self.task_names):
+            raise ValueError(f"task_names must be unique, got {self.task_names}")
+        if len(self.task_state_dims) != len(self.task_names) or min(self.task_state_dims) < 1:
+            raise ValueError("task_state_dims needs one positive width per task name")
+        if not isinstance(self.task_embed_dim, int) or self.task_embed_dim < 1:
+            raise ValueError(f"task_embed_dim must be a positive int, got {self.task_embed_dim!r}")
+        if self.task is not None and self.task not in self.task_names:
+            raise ValueError(f"task {self.task!r} is not one of task_names {self.task_names}")
+        want = self.prefix_state_dim if self.task is None else self.task_state_dims[self.task_index]
+        if self.state_dim != want:
+            raise ValueError(f"state_dim must be {want} for task {self.task!r}, got {self.state_dim}")
+
+    @property
+    def is_generalist(self) -> bool:
+        """Conditioned on a task token (``task_names`` non-empty)."""
+        return bool(self.task_names)
+
+    @property
+    def prefix_state_dim(self) -> int:
+        """Width of the (padded) state in the observation prefix: ``max(task_state_dims)`` for a
+        generalist, else ``state_dim``."""
+        return max(self.task_state_dims) if self.task_names else self.state_dim
+
+    @property
+    def task_index(self) -> int:
+        """Index of the bound ``task`` in ``task_names`` (ValueError when unbound)."""
+        if self.task is None:
+            raise ValueError("this generalist is not bound to a task")
+        return self.task_names.index(self.task)
+
     # --- serialisation -----------------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict (tuples become lists)."""
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+        """Plain JSON-able dict (tuples become lists). A single-task policy leaves the generalist
+        fields out, so its dict (and checkpoint) is what it was before they existed."""
+        out = {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+        if not self.task_names:
+            for name in GENERALIST_FIELDS:
+                out.pop(name)
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> FlowMatchingPolicyConfig:

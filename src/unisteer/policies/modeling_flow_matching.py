@@ -12,6 +12,14 @@ Contract (openpi-style, written next to the code):
   :meth:`FlowMatchingPolicy.unnormalize_actions`, and map human corrections into the decoder's
   space with :meth:`FlowMatchingPolicy.normalize_actions` before inverting them.
 * Time: ``t = 0`` noise -> ``t = 1`` action (the paper's); ``x_t = (1 - t) z + t a``, ``v* = a - z``.
+
+Generalist (``config.task_names`` non-empty): one policy for several tasks whose state vectors
+differ in width. The observation prefix is ``[state (standardised, zero-padded to
+P = max(task_state_dims)), mask (P: 1 where the task has that entry), task embedding]`` -> the
+observation MLP -> ``cond``; the velocity MLP (the action expert) is shared. Unbound (training),
+``obs`` carries ``"task_id": (B,)`` int and states already padded to ``P`` (zeros in the padding);
+bound to a task (``config.task``, :meth:`FlowMatchingPolicy.bind`), ``obs["state"]`` holds that
+task's own ``D_k`` entries, as every other policy's does, so the adaptation stack uses it unchanged.
 """
 
 from __future__ import annotations
@@ -51,7 +59,15 @@ class FlowMatchingPolicy(nn.Module):
             self.state_normalizer = Normalizer(c.state_dim, name="state", min_std=c.state_min_std)
             self.action_normalizer = Normalizer(c.action_dim, name="action", min_std=c.norm_min_std)
             self.image_encoder: ImageEncoder | None = None
+            self.task_embedding: nn.Embedding | None = None
             enc_in = c.state_dim
+            if c.is_generalist:
+                # padded state + mask of its valid entries + task token (module docstring)
+                self.task_embedding = nn.Embedding(len(c.task_names), c.task_embed_dim)
+                self.register_buffer(
+                    "task_widths", torch.tensor(c.task_state_dims, dtype=torch.long), persistent=False
+                )
+                enc_in = 2 * c.prefix_state_dim + c.task_embed_dim
             if c.use_images:
                 self.image_encoder = ImageEncoder(
                     c.cnn_features, c.cnn_strides, c.image_size, len(c.camera_names), c.image_latent_dim
@@ -73,19 +89,95 @@ class FlowMatchingPolicy(nn.Module):
         return self.velocity_mlp[0].weight.device
 
     # --- normalisation ------------------------------------------------------------------------
-    def fit_normalizers(self, states: torch.Tensor, action_chunks: torch.Tensor) -> dict[str, int]:
+    def fit_normalizers(
+        self, states: torch.Tensor, action_chunks: torch.Tensor, *, task_ids: torch.Tensor | None = None
+    ) -> dict[str, int]:
         """Fit state stats on ``states: (N, D)`` and action stats on ``action_chunks: (N, H, A)``.
 
         Action statistics are per action dimension, pooled over the N * H steps of all chunks.
+        An unbound generalist needs ``task_ids: (N,)``: each padded state entry's statistics come
+        from the rows whose task has that entry (padding never enters them).
         Returns how many dims of each had their std clamped to ``config.norm_min_std``.
         """
         c = self.config
         states = as_tensor(states, "states", shape=(None, c.state_dim))
         action_chunks = as_tensor(action_chunks, "action_chunks", shape=(None, c.horizon, c.action_dim))
+        if c.is_generalist and c.task is None:
+            if task_ids is None:
+                raise ValueError("an unbound generalist fits its state statistics per entry: pass task_ids")
+            state_clamped = self._fit_masked_state(states, self.task_ids(task_ids, states.shape[0]))
+        else:
+            if task_ids is not None:
+                self.task_ids(task_ids, states.shape[0])  # checked: a bound generalist's own task only
+            state_clamped = self.state_normalizer.fit(states)
         return {
-            "state_clamped_dims": self.state_normalizer.fit(states),
+            "state_clamped_dims": state_clamped,
             "action_clamped_dims": self.action_normalizer.fit(action_chunks),
         }
+
+    def _fit_masked_state(self, states: torch.Tensor, ids: torch.Tensor) -> int:
+        """Per-entry mean/std of padded ``states: (N, P)`` over the rows whose task has that entry."""
+        mask = self.state_mask(ids).to(torch.float64)
+        x = states.to(torch.float64) * mask
+        count = mask.sum(0)
+        if (count == 0).any():
+            empty = torch.nonzero(count == 0).flatten().tolist()
+            raise ValueError(f"state entries {empty} are valid in no row")
+        mean = x.sum(0) / count
+        var = ((x - mean) ** 2 * mask).sum(0) / count
+        self.state_normalizer.set_stats(mean, var.sqrt())
+        return int(self.state_normalizer.clamped.sum())
+
+    # --- the task token (generalists) ---------------------------------------------------------
+    def task_ids(self, task_ids: torch.Tensor | None, batch: int) -> torch.Tensor:
+        """``(B,)`` int64 task indices: ``task_ids`` checked, or the bound task's repeated."""
+        c = self.config
+        if not c.is_generalist:
+            raise ValueError("task ids need a generalist policy (config.task_names)")
+        if task_ids is None:
+            if c.task is None:
+                raise ValueError("an unbound generalist needs obs['task_id']: (B,) int task indices")
+            return torch.full((batch,), c.task_index, dtype=torch.long, device=self.device)
+        ids = torch.as_tensor(task_ids, device=self.device)
+        if ids.shape != (batch,) or ids.dtype not in (torch.int32, torch.int64):
+            raise ValueError(f"task ids must be ({batch},) int, got {tuple(ids.shape)} {ids.dtype}")
+        if c.task is not None and bool((ids != c.task_index).any()):
+            raise ValueError(f"this generalist is bound to {c.task!r}; task ids must all be {c.task_index}")
+        if bool(((ids < 0) | (ids >= len(c.task_names))).any()):
+            raise ValueError(f"task ids must be in [0, {len(c.task_names)})")
+        return ids.long()
+
+    def state_mask(self, ids: torch.Tensor) -> torch.Tensor:
+        """``(B, P)`` bool: which entries of the padded state each row's task has."""
+        width = self.task_widths.to(ids.device)[ids]
+        return torch.arange(self.config.prefix_state_dim, device=ids.device)[None, :] < width[:, None]
+
+    def _generalist_prefix(self, state: torch.Tensor, obs: Observation) -> torch.Tensor:
+        """``[padded normalised state (P), mask (P), task embedding]``: ``(B, 2P + E)``."""
+        c = self.config
+        ids = self.task_ids(obs.get("task_id"), state.shape[0])
+        mask = self.state_mask(ids)
+        s = self.normalize_state(state)
+        s = torch.nn.functional.pad(s, (0, c.prefix_state_dim - s.shape[1])) * mask.to(s.dtype)
+        assert self.task_embedding is not None
+        return torch.cat([s, mask.to(s.dtype), self.task_embedding(ids).to(s.dtype)], dim=-1)
+
+    def bind(self, task: str) -> FlowMatchingPolicy:
+        """A copy of this unbound generalist that acts on ``task``: ``obs['state']`` holds that
+        task's ``D_k`` entries (no ``task_id``); same weights, the task's slice of the state
+        statistics. The copy is what the adaptation stack loads, steers and fine-tunes."""
+        c = self.config
+        if not c.is_generalist or c.task is not None:
+            raise ValueError("bind() needs an unbound generalist (task_names set, task None)")
+        if task not in c.task_names:
+            raise ValueError(f"unknown task {task!r}; this generalist knows {list(c.task_names)}")
+        width = c.task_state_dims[c.task_names.index(task)]
+        bound = FlowMatchingPolicy(c.replace(task=task, state_dim=width)).to(self.dtype)
+        state = {k: v.clone() for k, v in self.state_dict().items()}
+        for key in ("mean", "std", "clamped"):
+            state[f"state_normalizer.{key}"] = state[f"state_normalizer.{key}"][:width].clone()
+        bound.load_state_dict(state, strict=True)
+        return bound.to(self.device).train(self.training)
 
     def normalize_actions(self, actions: torch.Tensor) -> torch.Tensor:
         """Original units ``(..., A)`` -> decoder space ``(..., A)`` (per-dim ``(a - mean) / std``)."""
@@ -110,7 +202,8 @@ class FlowMatchingPolicy(nn.Module):
             raise ValueError("obs must be a dict with a 'state' entry of shape (B, state_dim)")
         state = as_tensor(obs["state"], "obs['state']", shape=(None, c.state_dim))
         state = state.to(device=self.device, dtype=self.dtype)
-        features = [self.normalize_state(state)]
+        prefix = self._generalist_prefix(state, obs) if c.is_generalist else self.normalize_state(state)
+        features = [prefix]
         if self.image_encoder is not None:
             missing = [k for k in c.camera_names if k not in obs]
             if missing:

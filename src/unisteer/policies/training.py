@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 from tqdm.auto import tqdm
 
@@ -98,6 +99,7 @@ def train_policy(
     action_chunks: ArrayLike,
     *,
     images: dict[str, ArrayLike] | None = None,
+    task_ids: ArrayLike | None = None,
     steps: int | None = None,
     batch_size: int | None = None,
     lr: float | None = None,
@@ -114,6 +116,9 @@ def train_policy(
         states: ``(N, D)`` float, original units.
         action_chunks: ``(N, H, A)`` float, original units.
         images: with ``use_images``, ``{camera: (N, S, S, 3) uint8}`` for every camera name.
+        task_ids: ``(N,)`` int task indices, required by an unbound generalist (``config.task_names``
+            set, ``config.task`` None; ``states`` then padded to ``max(task_state_dims)``), whose
+            state statistics are fitted per entry over the rows that have it.
         steps, batch_size, lr: default to the config's ``train_steps``, ``batch_size``, ``lr``.
         seed: seeds batches, noise and times (the global RNG is restored afterwards), so a run
             from the same initial weights is reproducible.
@@ -134,7 +139,12 @@ def train_policy(
             f"need steps, batch_size, log_every >= 1 and lr > 0; got {steps}, {batch_size}, {lr}"
         )
     s, a, ims = _check_data(policy, states, action_chunks, images)
-    info = policy.fit_normalizers(s, a) if fit_normalizers else {}
+    tids = None
+    if task_ids is not None or (c.is_generalist and c.task is None):
+        if task_ids is None:
+            raise ValueError("an unbound generalist trains on several tasks: pass task_ids (N,)")
+        tids = policy.task_ids(torch.as_tensor(np.asarray(task_ids)), s.shape[0]).cpu()
+    info = policy.fit_normalizers(s, a, task_ids=tids) if fit_normalizers else {}
     log_path, writer = None, None
     if log_dir is not None:
         Path(log_dir).mkdir(parents=True, exist_ok=True)
@@ -157,6 +167,8 @@ def train_policy(
                 group["lr"] = cur_lr
             idx = torch.randint(s.shape[0], (batch_size,))
             obs = {"state": s[idx].to(policy.device), **{k: v[idx] for k, v in ims.items()}}
+            if tids is not None:
+                obs["task_id"] = tids[idx].to(policy.device)
             loss = policy.loss(obs, a[idx].to(policy.device))
             opt.zero_grad(set_to_none=True)
             loss.backward()

@@ -1,0 +1,225 @@
+"""The generalist base: one flow policy for every task, pretrained on the simulated corpus, then
+warmed up on a task's 30 demonstrations (as the paper warms pi0 up) and frozen.
+
+* :func:`pretrain_generalist` generates (or reuses) the corpus of :mod:`unisteer.envs.corpus` for
+  every task (cached per task under ``runs/corpus/<corpus name>/<task>.npz``), pads every state to
+  the widest task's width, and fits one :class:`~unisteer.policies.FlowMatchingPolicy` with a task
+  token (``config.task_names``; preset ``generalist``) on all of it. Checkpoint:
+  ``runs/policies/<GeneralistSpec.name>/`` (``model.safetensors``, ``config.json``,
+  ``pretrain.json`` with the corpus and training wall times).
+* :func:`warm_up` binds that generalist to a task (:meth:`FlowMatchingPolicy.bind`), fine-tunes it
+  on the task's demonstrations (the same 30 ID demonstrations as the task-only base, the
+  generalist's normalisation kept) and saves the bound policy where :func:`unisteer.adapt.pretrain.
+  pretrain` puts every base policy, so the adaptation stack loads it like any other
+  (``PretrainSpec(base="generalist")``, ``AdaptConfig.base``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from unisteer.policies import FlowMatchingPolicy, presets, train_policy
+
+WARMUP_STEPS = 1000
+"""Default fine-tuning steps of the warm-up on a task's demonstrations."""
+WARMUP_LR = 1e-4
+"""Peak learning rate of the warm-up (the pretraining's is 10x larger)."""
+
+
+@dataclass(frozen=True)
+class GeneralistSpec:
+    """What the generalist is pretrained on; it names the corpus and the checkpoint.
+
+    Attributes:
+        tasks: the tasks of the corpus, in task-token order.
+        corpus_episodes: successful corpus episodes per task (same order as ``tasks``).
+        corpus_seed: seeds the corpus (placements, variants, styles, perturbations).
+        preset: policy preset (``generalist``).
+        steps: gradient steps (None: the preset's ``train_steps``).
+        seed: weight initialisation and batch order.
+    """
+
+    tasks: tuple[str, ...] = ("pick_spoon", "stack_blocks", "insert_square", "fold_towel")
+    corpus_episodes: tuple[int, ...] = (1200, 700, 500, 250)
+    corpus_seed: int = 0
+    preset: str = "generalist"
+    steps: int | None = None
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "tasks", tuple(self.tasks))
+        object.__setattr__(self, "corpus_episodes", tuple(int(n) for n in self.corpus_episodes))
+        if not self.tasks or len(set(self.tasks)) != len(self.tasks):
+            raise ValueError(f"tasks must be unique and non-empty, got {self.tasks}")
+        if len(self.corpus_episodes) != len(self.tasks) or min(self.corpus_episodes) < 1:
+            raise ValueError("corpus_episodes needs one positive count per task")
+        if self.steps is not None and self.steps < 1:
+            raise ValueError(f"steps must be >= 1, got {self.steps}")
+
+    @property
+    def corpus_name(self) -> str:
+        counts = "-".join(f"{t}{n}" for t, n in zip(self.tasks, self.corpus_episodes, strict=True))
+        return f"{counts}-seed{self.corpus_seed}"
+
+    @property
+    def name(self) -> str:
+        steps = "" if self.steps is None else f"-s{self.steps}"
+        total = sum(self.corpus_episodes)
+        corpus = f"{len(self.tasks)}tasks-e{total}-c{self.corpus_seed}"
+        return f"generalist-{self.preset}-{corpus}-seed{self.seed}{steps}"
+
+
+def warmup_name(spec: Any, generalist: GeneralistSpec | None = None) -> str:
+    """The checkpoint name of ``spec`` (a ``PretrainSpec``) warmed up from ``generalist``
+    (default: ``GeneralistSpec()``): ``<task><demo style>-warmup-<generalist name>-n<N>-seed<s>``."""
+    generalist = generalist or GeneralistSpec()
+    steps = "" if spec.steps is None else f"-s{spec.steps}"
+    recipe = f"{spec.task}{spec.demo_style}{spec.mode_suffix}"
+    return f"{recipe}-warmup-{generalist.name}-n{spec.n_demos}-seed{spec.seed}{steps}"
+
+
+def corpus_dir(runs_dir: Path, spec: GeneralistSpec) -> Path:
+    return Path(runs_dir) / "corpus" / spec.corpus_name
+
+
+def generalist_dir(runs_dir: Path, spec: GeneralistSpec) -> Path:
+    return Path(runs_dir) / "policies" / spec.name
+
+
+def ensure_task_corpus(
+    spec: GeneralistSpec, task: str, runs_dir: Path, *, progress: bool = True
+) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
+    """``(states (N, D_k), chunks (N, H, 7), meta)`` of one task's corpus, generated once and
+    cached (``<task>.npz`` + ``<task>.json`` with the placements, attempts and wall time)."""
+    from unisteer.envs.corpus import CorpusConfig, generate_task_corpus
+    from unisteer.envs.demos import chunk_dataset
+
+    root = corpus_dir(runs_dir, spec)
+    data, meta_path = root / f"{task}.npz", root / f"{task}.json"
+    if data.exists() and meta_path.exists():
+        with np.load(data) as f:
+            return f["states"], f["chunks"], json.loads(meta_path.read_text())
+    k = spec.tasks.index(task)
+    cfg = CorpusConfig(episodes_per_task=spec.corpus_episodes[k], seed=spec.corpus_seed)
+    corpus = generate_task_corpus(task, cfg, task_index=k, progress=progress)
+    horizon = presets.get(spec.preset, state_dim=1).horizon
+    states, chunks = chunk_dataset(corpus.episodes, horizon=horizon)
+    meta = {
+        "task": task,
+        "config": asdict(cfg),
+        "episodes": len(corpus.episodes),
+        "attempts": corpus.attempts,
+        "success_rate": corpus.success_rate,
+        "pairs": int(states.shape[0]),
+        "seconds": corpus.seconds,
+        "placements": [ep.meta["placement"] for ep in corpus.episodes],
+        "perturbed": int(sum(ep.meta["perturb_steps"] > 0 for ep in corpus.episodes)),
+    }
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = root / f".{task}.tmp.npz"
+    np.savez(tmp, states=states, chunks=chunks)
+    tmp.replace(data)
+    meta_path.write_text(json.dumps(meta, indent=1))
+    return states, chunks, meta
+
+
+def generalist_config(spec: GeneralistSpec, state_dims: tuple[int, ...]):
+    """The unbound generalist's policy config for tasks of widths ``state_dims``."""
+    return presets.get(
+        spec.preset, state_dim=max(state_dims), task_names=spec.tasks, task_state_dims=tuple(state_dims)
+    )
+
+
+def pretrain_generalist(
+    spec: GeneralistSpec, *, runs_dir: Path = Path("runs"), force: bool = False, progress: bool = True
+) -> Path:
+    """Fit (or reuse) the generalist of ``spec`` on its corpus; returns its checkpoint directory."""
+    out = generalist_dir(runs_dir, spec)
+    if not force and (out / "pretrain.json").exists():
+        return out
+    parts = [ensure_task_corpus(spec, task, runs_dir, progress=progress) for task in spec.tasks]
+    dims = tuple(int(s.shape[1]) for s, _, _ in parts)
+    width = max(dims)
+    states = np.concatenate([np.pad(s, ((0, 0), (0, width - s.shape[1]))) for s, _, _ in parts])
+    chunks = np.concatenate([c for _, c, _ in parts])
+    task_ids = np.concatenate([np.full(len(s), k, np.int64) for k, (s, _, _) in enumerate(parts)])
+    policy = FlowMatchingPolicy(generalist_config(spec, dims), seed=spec.seed)
+    result = train_policy(
+        policy, states, chunks, task_ids=task_ids, steps=spec.steps, seed=spec.seed, log_dir=out,
+        progress=progress,
+    )
+    policy.save(out)
+    meta = {
+        "spec": asdict(spec),
+        "corpus": str(corpus_dir(runs_dir, spec)),
+        "corpus_seconds": {m["task"]: m["seconds"] for _, _, m in parts},
+        "corpus_pairs": {m["task"]: m["pairs"] for _, _, m in parts},
+        "corpus_success_rate": {m["task"]: m["success_rate"] for _, _, m in parts},
+        "pairs": int(states.shape[0]),
+        "num_params": result.num_params,
+        "initial_loss": result.initial_loss,
+        "final_loss": result.final_loss,
+        "grad_steps": result.num_grad_steps,
+        "seconds": result.seconds,
+    }
+    (out / "pretrain.json").write_text(json.dumps(meta, indent=2))
+    return out
+
+
+def warm_up(
+    spec: Any,
+    *,
+    runs_dir: Path = Path("runs"),
+    generalist: GeneralistSpec | None = None,
+    progress: bool = True,
+) -> Path:
+    """Warm the generalist up on the demonstrations of ``spec`` (a ``PretrainSpec`` with
+    ``base="generalist"``) and save the bound, frozen policy; returns its directory (cached).
+
+    ``spec.steps`` (default :data:`WARMUP_STEPS`) flow-matching steps at peak rate
+    :data:`WARMUP_LR` on the task's ``spec.n_demos`` ID demonstrations, the generalist's state and
+    action statistics kept (``fit_normalizers=False``). ``pretrain.json`` records the warm-up's
+    wall time and the generalist's.
+    """
+    from unisteer.adapt.pretrain import ensure_demos, training_pairs
+
+    if spec.obs_mode != "state":
+        raise ValueError("the generalist base is state-mode only for now (obs_mode='state')")
+    generalist = generalist or GeneralistSpec()
+    if spec.task not in generalist.tasks:
+        raise ValueError(f"the generalist was not pretrained on {spec.task!r} (tasks {generalist.tasks})")
+    out = Path(runs_dir) / "policies" / warmup_name(spec, generalist)
+    if (out / "pretrain.json").exists():
+        return out
+    gdir = pretrain_generalist(generalist, runs_dir=runs_dir, progress=progress)
+    base = FlowMatchingPolicy.load(gdir)
+    policy = base.bind(spec.task)
+    episodes = ensure_demos(spec, runs_dir, progress=progress)
+    states, chunks, _ = training_pairs(spec, episodes, policy.config.horizon)
+    steps = WARMUP_STEPS if spec.steps is None else spec.steps
+    start = time.perf_counter()
+    result = train_policy(
+        policy, states, chunks, steps=steps, lr=WARMUP_LR, seed=spec.seed, log_dir=out,
+        progress=progress, fit_normalizers=False,
+    )
+    policy.save(out)
+    meta = {
+        "spec": asdict(spec),
+        "generalist": str(gdir),
+        "generalist_spec": asdict(generalist),
+        "generalist_seconds": json.loads((gdir / "pretrain.json").read_text())["seconds"],
+        "episodes": len(episodes),
+        "pairs": int(states.shape[0]),
+        "initial_loss": result.initial_loss,
+        "final_loss": result.final_loss,
+        "grad_steps": result.num_grad_steps,
+        "seconds": time.perf_counter() - start,
+    }
+    (out / "pretrain.json").write_text(json.dumps(meta, indent=2))
+    return out

@@ -1,0 +1,93 @@
+"""The generalist base: a tiny generalist pretrained on a tiny corpus, warmed up, adapted."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+from tqdm.auto import tqdm
+
+from unisteer.adapt import Adaptation, AdaptConfig
+from unisteer.adapt.generalist import GeneralistSpec, pretrain_generalist, warm_up, warmup_name
+from unisteer.adapt.pretrain import PretrainSpec, pretrain
+from unisteer.adapt.run import RoundStats
+from unisteer.envs import make, task_class
+from unisteer.envs.corpus import held_out
+from unisteer.policies import FlowMatchingPolicy
+
+TINY = GeneralistSpec(corpus_episodes=(3, 3, 2, 2), preset="cpu", steps=60, corpus_seed=1)
+WARM = dict(n_demos=2, steps=30, demo_noise=0.002, demo_speed_jitter=0.3, base="generalist")
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> tuple[Path, Path, Path]:
+    torch.set_num_threads(1)
+    runs = tmp_path_factory.mktemp("runs")
+    gdir = pretrain_generalist(TINY, runs_dir=runs, progress=False)
+    wdir = warm_up(PretrainSpec("pick_spoon", **WARM), runs_dir=runs, generalist=TINY, progress=False)
+    return runs, gdir, wdir
+
+
+def test_the_generalist_trains_on_every_task_and_its_corpus_holds_out_ood(tiny):
+    runs, gdir, _ = tiny
+    meta = json.loads((gdir / "pretrain.json").read_text())
+    assert meta["grad_steps"] == 60 and meta["final_loss"] < meta["initial_loss"]
+    policy = FlowMatchingPolicy.load(gdir)
+    c = policy.config
+    assert c.task_names == TINY.tasks and c.task is None
+    assert c.task_state_dims == tuple(make(t, shift=False).state_dim for t in TINY.tasks)
+    for task in TINY.tasks:  # the stored corpus placements: none in the held-out set
+        meta = json.loads((runs / "corpus" / TINY.corpus_name / f"{task}.json").read_text())
+        placements = meta["placements"]
+        assert placements and not any(held_out(task_class(task), p) for p in placements)
+
+
+def test_warm_up_binds_fine_tunes_and_is_cached(tiny):
+    runs, gdir, wdir = tiny
+    assert wdir.name == warmup_name(PretrainSpec("pick_spoon", **WARM), TINY)
+    meta = json.loads((wdir / "pretrain.json").read_text())
+    assert meta["grad_steps"] == 30 and meta["episodes"] == 2 and meta["generalist"] == str(gdir)
+    warm, general = FlowMatchingPolicy.load(wdir), FlowMatchingPolicy.load(gdir)
+    assert warm.config.task == "pick_spoon" and warm.config.state_dim == make("pick_spoon").state_dim
+    # the warm-up moved the weights, and kept the generalist's statistics (its slice of them)
+    assert not torch.equal(warm.velocity_mlp[0].weight, general.velocity_mlp[0].weight)
+    torch.testing.assert_close(warm.state_normalizer.mean, general.state_normalizer.mean[:16])
+    torch.testing.assert_close(warm.action_normalizer.std, general.action_normalizer.std)
+    again = warm_up(PretrainSpec("pick_spoon", **WARM), runs_dir=runs, generalist=TINY, progress=False)
+    assert again == wdir and json.loads((wdir / "pretrain.json").read_text()) == meta
+
+
+def test_pretrain_dispatches_on_the_base_and_the_config_selects_it():
+    cfg = AdaptConfig(base="generalist")
+    spec = cfg.pretrain_spec()
+    assert spec.base == "generalist" and spec.name == warmup_name(spec)
+    assert "-warmup-generalist-" in spec.name and spec.name != AdaptConfig().pretrain_spec().name
+    with pytest.raises(ValueError, match="base must be one of"):
+        AdaptConfig(base="pi0")
+    with pytest.raises(ValueError, match="base must be one of"):
+        PretrainSpec("pick_spoon", base="pi0")
+    with pytest.raises(ValueError, match="force=True"):
+        pretrain(spec, force=True)
+
+
+def test_one_corrected_episode_on_the_warmed_up_generalist(tmp_path, tiny):
+    runs, _, wdir = tiny
+    policy = FlowMatchingPolicy.load(wdir)
+    before = {k: v.clone() for k, v in policy.state_dict().items()}
+    cfg = AdaptConfig(
+        task="pick_spoon", method="unisteer", base="generalist", warmup_episodes=0,
+        episodes_per_round=1, pure_human_per_round=1, total_env_steps=10_000, sft_max_error=None,
+    )
+    run = Adaptation(cfg, tmp_path / "run", runs_dir=runs, policy=policy, progress=False)
+    try:
+        actor = [w.detach().clone() for w in run.agent.actor.parameters()]
+        rs = RoundStats()
+        run._episode(rs, pure=True, bar=tqdm(disable=True))  # the human drives: every chunk corrected
+        assert rs.human_chunks > 0 and len(run.demo_buffer) == rs.human_chunks
+        # the corrections were inverted through the generalist and supervised the actor
+        assert any(not torch.equal(a, b) for a, b in zip(actor, run.agent.actor.parameters(), strict=True))
+    finally:
+        run.close()
+    assert all(torch.equal(before[k], v) for k, v in policy.state_dict().items())  # frozen
