@@ -88,3 +88,18 @@ def test_a_damaged_run_refuses_to_resume_and_keeps_its_files(case, finished, tmp
     assert needle in msg and "\n" not in msg, msg
     assert {p.name: p.read_bytes() for p in d.iterdir()} == before  # nothing created, cut or rewritten
     assert not (tmp_path / "pwned").exists()
+
+
+def test_config_check_fills_new_fields_with_defaults_and_names_differences(tmp_path):
+    from types import SimpleNamespace
+
+    from unisteer.adapt.run import RunBase, RunDirError
+
+    me = SimpleNamespace(cfg=CFG)
+    old = CFG.to_dict()
+    del old["sft_lr"]  # a field added after the run was made: its default, as in CFG
+    RunBase._check_same_config(me, old, tmp_path / "config.json")
+    with pytest.raises(RunDirError, match=r"config.json: the run was made with another config .*noise_bound"):
+        RunBase._check_same_config(me, {**CFG.to_dict(), "noise_bound": 4.0}, tmp_path / "config.json")
+    with pytest.raises(RunDirError, match="not an adaptation config"):
+        RunBase._check_same_config(me, {"bogus": 1}, tmp_path / "config.json")

@@ -64,7 +64,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     except (pickle.UnpicklingError, RuntimeError, EOFError, OSError, ValueError, KeyError, IndexError) as err:
         first = str(err).strip().splitlines()
         reason = next((line for line in first if "Unsupported global" in line), first[0] if first else "")
-        reason = reason.strip() or type(err).__name__
+        reason = reason.strip().split(". ")[0] or type(err).__name__  # the first sentence
         raise CheckpointError(f"{path}: not a readable unisteer checkpoint ({reason[:200]})") from None
     if not isinstance(ck, dict) or "state" not in ck or "config" not in ck:
         raise CheckpointError(f"{path}: not a unisteer run checkpoint (no config/state)")

@@ -29,6 +29,7 @@ from unisteer.adapt.learner import steered_policy
 from unisteer.adapt.metrics import MetricLogger, read_metrics
 from unisteer.adapt.pretrain import pretrain
 from unisteer.envs import ID, OOD, make, task_class
+from unisteer.errors import one_line
 from unisteer.eval.protocol import Agent, evaluate
 from unisteer.human import SimulatedHuman
 from unisteer.policies import FlowMatchingPolicy
@@ -392,19 +393,28 @@ class RunBase:
                 saved = json.loads(conf.read_text())
             except (UnicodeDecodeError, json.JSONDecodeError) as err:
                 raise RunDirError(f"{conf}: not valid JSON ({err}); the run directory is damaged") from None
-            wanted = json.loads(self.cfg.to_json())
-            if not isinstance(saved, dict):
-                raise RunDirError(f"{conf}: not an adaptation config; the run directory is damaged")
-            diff = sorted(k for k in set(saved) | set(wanted) if saved.get(k) != wanted.get(k))
-            if diff:
-                raise RunDirError(f"{conf}: the run was made with another config (differs in: {diff})")
+            self._check_same_config(saved, conf)
         path = self.run_dir / "checkpoint.pt"
         if not path.exists():
             return None
         ck = load_checkpoint(path)
-        if ck["config"] != self.cfg.to_dict():
-            raise RunDirError(f"{path}: the checkpoint's config differs from the requested one")
+        self._check_same_config(ck["config"], path)
         return ck
+
+    def _check_same_config(self, saved: Any, path: Path) -> None:
+        """``RunDirError`` unless ``saved`` (a stored config dict) is this run's config. Fields added
+        to :class:`AdaptConfig` since the run was made take their defaults, so a run made before a
+        new field still resumes when the command leaves that field at its default."""
+        try:
+            if not isinstance(saved, dict):
+                raise TypeError("not a JSON object")
+            theirs = json.loads(AdaptConfig.from_dict(saved).to_json())
+        except (TypeError, ValueError) as err:
+            raise RunDirError(f"{path}: not an adaptation config ({one_line(err)})") from None
+        ours = json.loads(self.cfg.to_json())
+        diff = sorted(k for k in set(theirs) | set(ours) if theirs.get(k) != ours.get(k))
+        if diff:
+            raise RunDirError(f"{path}: the run was made with another config (differs in: {diff})")
 
     def _rewind(self, ck: dict[str, Any] | None) -> ReplayCheck:
         """Bring the run directory back to the checkpoint (to the start without one): the metrics
