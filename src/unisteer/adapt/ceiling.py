@@ -14,6 +14,11 @@ bound that imitates the expert, and it separates two failure causes:
 
 ``steering_ceiling(task, policy, bounds=(2.0, 4.0, None))`` runs it for several bounds
 (``None``: the exact inverse, no bound). Results: ``docs/results/ceiling.md``.
+
+:func:`correction_noise` measures the other side of the same question along the expert's own
+rollouts (:class:`CorrectionProbe`): how far outside ``N(0, I)`` the expert's chunks invert (noise
+RMS, fraction of entries beyond each ``b``) and what action error remains after bound handling.
+Results for the task-only and the generalist base: ``docs/results/prior.md``.
 """
 
 from __future__ import annotations
@@ -123,3 +128,93 @@ def steering_ceiling(
             }
         )
     return rows
+
+
+class CorrectionProbe:
+    """Evaluation agent that executes the expert's chunks and records what inverting them costs.
+
+    At every chunk the expert's next chunk (noise-free, speed 1: what the simulated human proposes
+    before its imperfections) is inverted through the frozen decoder (fixed point, ``iters``) and
+    brought inside ``|z| <= clip * bound`` as UniSteer's SFT targets are; the expert's chunk is
+    executed, so the rollouts are the expert's. Lists (one entry per chunk): ``noise_rms``
+    (RMS of the exact inverse), ``beyond[b]`` (fraction of its entries with ``|z| > b``, for each
+    of ``report_bounds``), ``handled_mse`` (action MSE of the in-bound target, normalised units)
+    and ``recon_mse`` (of the exact inverse).
+    """
+
+    def __init__(
+        self,
+        steered: SteeredPolicy,
+        task: str,
+        bound: float = 2.0,
+        *,
+        report_bounds: Sequence[float] = (1.5, 2.0, 2.5),
+        iters: int = 16,
+        clip: float = 0.98,
+        project_steps: int = 50,
+    ) -> None:
+        self.steered, self.bound, self.iters, self.clip = steered, bound, iters, clip
+        self.project_steps = project_steps
+        self.expert = make_expert(task, seed=0)
+        self.noise_rms: list[float] = []
+        self.recon_mse: list[float] = []
+        self.handled_mse: list[float] = []
+        self.beyond: dict[float, list[float]] = {float(b): [] for b in report_bounds}
+
+    def reset(self, env: Any) -> None:
+        self.expert.reset(env)
+
+    def act_chunk(self, obs: dict[str, np.ndarray], env: Any) -> np.ndarray:
+        """The expert's ``(execute_steps, 7)`` chunk; its inversion is recorded."""
+        st = self.steered
+        chunk = self.expert.plan_chunk(env, st.horizon)
+        out = st.bounded_target(
+            chunk[None], st.encode(obs), self.bound, iters=self.iters, clip=self.clip,
+            project_steps=self.project_steps,
+        )
+        res = out.inversion
+        self.noise_rms.append(float(res.noise_rms[0]))
+        self.recon_mse.append(float(res.recon_mse[0]))
+        self.handled_mse.append(float(out.handled_mse[0]))
+        for b, values in self.beyond.items():
+            values.append(float(res.fraction_beyond(b)[0]))
+        return chunk[: st.execute_steps]
+
+
+def correction_noise(
+    task: str,
+    policy: FlowMatchingPolicy,
+    bound: float = 2.0,
+    *,
+    report_bounds: Sequence[float] = (1.5, 2.0, 2.5),
+    max_error: float = 0.05,
+    seed: int = 0,
+    shift: bool = True,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """The 20-trial protocol driven by :class:`CorrectionProbe` (the expert's rollouts).
+
+    Returns ``chunks``, ``noise_rms_median`` / ``_mean``, ``beyond_fraction`` (``{b: fraction of
+    all inverted entries with |z| > b}``), ``handled_mse_median`` / ``_mean`` at ``bound``, and
+    ``left_out_fraction``: the share of chunks whose in-bound target still misses by more than
+    ``max_error`` (what ``AdaptConfig.sft_max_error`` leaves out of SFT), and the expert's success.
+    """
+    from unisteer.eval.protocol import evaluate
+
+    torch.manual_seed(seed)
+    probe = CorrectionProbe(SteeredPolicy(policy), task, bound, report_bounds=report_bounds)
+    report = evaluate(task, probe, seed=seed, shift=shift, progress=progress, policy_name="expert probe")
+    rms, handled = np.asarray(probe.noise_rms), np.asarray(probe.handled_mse)
+    return {
+        "bound": bound,
+        "chunks": int(rms.size),
+        "noise_rms_median": float(np.median(rms)),
+        "noise_rms_mean": float(rms.mean()),
+        "beyond_fraction": {f"{b:g}": float(np.mean(v)) for b, v in probe.beyond.items()},
+        "recon_mse_median": float(np.median(probe.recon_mse)),
+        "handled_mse_median": float(np.median(handled)),
+        "handled_mse_mean": float(handled.mean()),
+        "left_out_fraction": float(np.mean(handled > max_error)),
+        "max_error": max_error,
+        "expert_overall": report.overall,
+    }

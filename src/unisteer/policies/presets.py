@@ -43,7 +43,7 @@ def generalist(**overrides: Any) -> FlowMatchingPolicyConfig:
         image_latent_dim=32,
         cnn_features=(16, 16, 16, 16),
         batch_size=256,
-        train_steps=20_000,
+        train_steps=30_000,
         lr=1e-3,
         warmup_steps=500,
     )
