@@ -46,7 +46,7 @@ class GeneralistSpec:
     """
 
     tasks: tuple[str, ...] = ("pick_spoon", "stack_blocks", "insert_square", "fold_towel")
-    corpus_episodes: tuple[int, ...] = (1200, 700, 500, 250)
+    corpus_episodes: tuple[int, ...] = (1200, 700, 600, 300)
     corpus_seed: int = 0
     preset: str = "generalist"
     steps: int | None = None
