@@ -122,6 +122,12 @@ def test_tied_run_loads_for_evaluation(tied_run):
     expected = run.agent.act({k: v[None] for k, v in actor_obs.items()}, deterministic=True)
     assert expected.shape == (1, 1, 7)
     np.testing.assert_allclose(chunk, run.steered.decode(expected, run.steered.encode(obs))[0], atol=1e-5)
+    # The sample mode draws (seeded: two loads give the same draws), unlike the mean.
+    sampled = [load_run_agent(run_dir, "sample")[0].act_chunk(obs, None) for _ in range(2)]
+    np.testing.assert_array_equal(sampled[0], sampled[1])
+    assert not np.allclose(sampled[0], chunk)
+    with pytest.raises(ValueError, match="evaluation mode"):
+        load_run_agent(run_dir, "greedy")
 
 
 def test_value_fit_is_the_discounted_return(tied_run):

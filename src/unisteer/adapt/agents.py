@@ -1,10 +1,12 @@
 """``--policy`` loaders for ``unisteer eval``: a base-policy checkpoint or an adaptation run.
 
-* a directory with ``config.json`` + ``model.safetensors`` (a :class:`FlowMatchingPolicy`):
-  evaluated with ``z ~ N(0, I)``, i.e. the base policy;
+* a directory with ``config.json`` + ``model.safetensors`` (a :class:`FlowMatchingPolicy`): the
+  base policy, at ``z = 0`` (``mode="mode"``) or with ``z ~ N(0, I)`` (``"sample"``);
 * an adaptation run directory (``checkpoint.pt``): the frozen base policy steered by the run's
-  noise actor (deterministic output ``b * tanh(mu(s))``), in the run's observation mode and actor
-  view (built by :mod:`unisteer.adapt.learner`, as the run built it).
+  noise actor (its mean ``b * tanh(mu(s))``, or a seeded sample), in the run's observation mode
+  and actor view (built by :mod:`unisteer.adapt.learner`, as the run built it).
+
+Both follow the evaluation modes of :mod:`unisteer.adapt.evaluation`, the ones the runs log.
 
 An image policy (``use_images``) must be evaluated with ``obs_mode="image"`` and a state policy
 with ``"state"``; a mismatch raises before any trial runs.
@@ -20,9 +22,11 @@ from unisteer.adapt.steered import SteeredAgent, SteeredPolicy
 from unisteer.policies import FlowMatchingPolicy
 
 
-def load_run_agent(run_dir: Path) -> tuple[SteeredAgent, dict[str, Any]]:
-    """The adapted policy of a run directory, and its checkpoint's counters."""
+def load_run_agent(run_dir: Path, mode: str = "mode") -> tuple[SteeredAgent, dict[str, Any]]:
+    """The adapted noise actor of a run directory in evaluation ``mode``, and its checkpoint's
+    counters."""
     from unisteer.adapt.config import AdaptConfig
+    from unisteer.adapt.evaluation import actor_agent
     from unisteer.adapt.learner import build_noise_agent, steered_policy
     from unisteer.rl import SACConfig
 
@@ -33,11 +37,7 @@ def load_run_agent(run_dir: Path) -> tuple[SteeredAgent, dict[str, Any]]:
     steered = steered_policy(cfg, FlowMatchingPolicy.load(ck["policy_dir"]))
     agent = build_noise_agent(cfg, steered, sac=SACConfig.from_dict(ck["agent"]["config"]))
     agent.load_state_dict(ck["agent"])
-
-    def noise_fn(actor_obs):
-        return agent.act({k: v[None] for k, v in actor_obs.items()}, deterministic=True)
-
-    return SteeredAgent(steered, noise_fn), ck["state"]
+    return actor_agent(steered, agent, mode, lambda obs: {k: v[None] for k, v in obs.items()}), ck["state"]
 
 
 def _check_mode(path: Path, agent: SteeredAgent, obs_mode: str) -> SteeredAgent:
@@ -47,14 +47,17 @@ def _check_mode(path: Path, agent: SteeredAgent, obs_mode: str) -> SteeredAgent:
     return agent
 
 
-def checkpoint_agent(*, task: str, arg: str | None, obs_mode: str, seed: int) -> SteeredAgent:  # noqa: ARG001
+def checkpoint_agent(
+    *, task: str, arg: str | None, obs_mode: str, seed: int, mode: str = "mode"  # noqa: ARG001
+) -> SteeredAgent:
     """Factory registered as the ``checkpoint`` policy of :mod:`unisteer.eval.agents`."""
+    from unisteer.adapt.evaluation import flow_agent
+
     path = Path(arg or "")
     if (path / "checkpoint.pt").exists():
-        return _check_mode(path, load_run_agent(path)[0], obs_mode)
+        return _check_mode(path, load_run_agent(path, mode)[0], obs_mode)
     if (path / "config.json").exists() and (path / "model.safetensors").exists():
-        agent = SteeredAgent(SteeredPolicy(FlowMatchingPolicy.load(path)), seed=seed)
-        return _check_mode(path, agent, obs_mode)
+        return _check_mode(path, flow_agent(SteeredPolicy(FlowMatchingPolicy.load(path)), mode), obs_mode)
     raise ValueError(
         f"{path} is neither a policy checkpoint (config.json + model.safetensors) nor an "
         "adaptation run (checkpoint.pt)"

@@ -20,7 +20,9 @@ from unisteer.envs.experts import make_expert
 from unisteer.eval.protocol import Agent
 
 PolicyFactory = Callable[..., Agent]
-"""``factory(task=str, arg=str | None, obs_mode=str, seed=int) -> Agent``."""
+"""``factory(task=str, arg=str | None, obs_mode=str, seed=int, mode=str) -> Agent``; ``mode`` is the
+evaluation mode of a learned policy (``"mode"``: its most likely noise, ``"sample"``: a draw; see
+``unisteer.adapt.evaluation``); privileged agents such as the expert ignore it."""
 
 POLICIES: dict[str, PolicyFactory] = {}
 
@@ -32,15 +34,18 @@ def register_policy(name: str, factory: PolicyFactory, *, overwrite: bool = Fals
     POLICIES[name] = factory
 
 
-def load_policy(spec: str, *, task: str, obs_mode: str = "state", seed: int = 0) -> Agent:
+def load_policy(
+    spec: str, *, task: str, obs_mode: str = "state", seed: int = 0, mode: str = "mode"
+) -> Agent:
     """Resolve a ``--policy`` string into an agent (see the module docstring)."""
     name, sep, arg = spec.partition(":")
+    kwargs = dict(task=task, obs_mode=obs_mode, seed=seed, mode=mode)
     if name in POLICIES:
-        return POLICIES[name](task=task, arg=arg if sep else None, obs_mode=obs_mode, seed=seed)
+        return POLICIES[name](arg=arg if sep else None, **kwargs)
     if Path(spec).exists():
         if "checkpoint" not in POLICIES:
             raise KeyError(f"{spec!r} is a path but no 'checkpoint' policy loader is registered")
-        return POLICIES["checkpoint"](task=task, arg=spec, obs_mode=obs_mode, seed=seed)
+        return POLICIES["checkpoint"](arg=spec, **kwargs)
     raise KeyError(
         f"unknown policy {spec!r}; registered: {sorted(POLICIES)} (or an existing checkpoint path)"
     )
@@ -68,7 +73,7 @@ class ExpertAgent:
         return self.expert.plan_chunk(env, self.chunk_size)
 
 
-def _expert_factory(*, task: str, arg: str | None, obs_mode: str, seed: int) -> Agent:
+def _expert_factory(*, task: str, arg: str | None, obs_mode: str, seed: int, mode: str = "mode") -> Agent:  # noqa: ARG001
     """``expert`` or ``expert:N`` (N = chunk size)."""
     return ExpertAgent(task, chunk_size=int(arg) if arg else 1, seed=seed)
 

@@ -40,6 +40,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--obs-mode", choices=("state", "image"), default="state")
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument(
+        "--mode",
+        choices=("mode", "sample"),
+        default="mode",
+        help="evaluation mode of a learned policy: its most likely noise (the actor's mean; z = 0 for a "
+        "plain flow policy) or a draw (the actor's sample; z ~ N(0, I)); the expert ignores it",
+    )
+    p.add_argument(
         "--trials",
         type=trials_arg,
         default=None,
@@ -60,7 +67,9 @@ def run(args: argparse.Namespace) -> int:
     from unisteer.eval.protocol import evaluate
 
     try:
-        agent = load_policy(args.policy, task=args.task, obs_mode=args.obs_mode, seed=args.seed)
+        agent = load_policy(
+            args.policy, task=args.task, obs_mode=args.obs_mode, seed=args.seed, mode=args.mode
+        )
     except (KeyError, FileNotFoundError, ValueError) as err:  # unknown name, missing path, not a policy
         raise UserError(one_line(err)) from None
     overrides = {} if args.shift_scale is None else {"shift_scale": args.shift_scale}
@@ -73,7 +82,7 @@ def run(args: argparse.Namespace) -> int:
         n_trials=args.trials,
         video_dir=args.video,
         progress=not args.no_progress,
-        policy_name=args.policy,
+        policy_name=args.policy if args.policy.startswith("expert") else f"{args.policy} ({args.mode})",
         **overrides,
     )
     print(report.to_json(indent=1) if args.json else report.to_markdown())
