@@ -45,6 +45,8 @@ LANDED = {
     "num_critics": 2,
     "critic_reduction": "min",
     "init_temperature": 1.0,
+    "actor_update_every": 1,
+    "intervention_batch_fraction": 0.0,
 }
 """The learner of the landed reproduction (docs/results/paper)."""
 

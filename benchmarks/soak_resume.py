@@ -32,7 +32,10 @@ from typing import Any
 
 import numpy as np
 
-SMALL = ("episodes_per_round=3", "warmup_episodes=1", "eval_every_rounds=100")
+SMALL = (
+    "episodes_per_round=3", "warmup_episodes=1", "eval_every_rounds=100", "utd_ratio=4", "burst_updates=200"
+)
+"""Short rounds and a lighter learner than the defaults (a burst still runs, so a kill can land in it)."""
 
 
 def adapt_command(out: Path, runs: Path, *, budget: int, method: str, seed: int,

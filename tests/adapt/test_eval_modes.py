@@ -14,7 +14,12 @@ from unisteer.adapt.metrics import read_metrics
 from unisteer.envs import task_class
 from unisteer.eval.protocol import evaluate
 
-SMALL = dict(task="pick_spoon", episodes_per_round=4, warmup_episodes=2, eval_every_rounds=1)
+SMALL = dict(
+    task="pick_spoon", episodes_per_round=4, warmup_episodes=2, eval_every_rounds=1,
+    utd_ratio=2, burst_updates=0,
+)
+"""Small rounds and a light learner (the defaults' 20 updates per chunk and the burst are tested in
+test_learner_settings.py), so these tests stay fast."""
 
 
 def _run_class(method: str):

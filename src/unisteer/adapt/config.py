@@ -97,14 +97,15 @@ class AdaptConfig:
     """What the actor chooses: ``full``, the whole ``H x A`` noise (ajwagen/dsrl), or ``tied``, one
     ``A``-row repeated over the horizon (dsrl_pi0). A correction is inverted exactly and then, for
     ``tied``, fitted by the best in-bound row (its action error is ``inversion/handled_recon_mse``)."""
-    utd_ratio: int | None = 2
-    """SAC updates per executed chunk (dsrl_pi0: 20 sim / 30 real; ajwagen/dsrl and RLPD: 20)."""
+    utd_ratio: int | None = None
+    """SAC updates per executed chunk (dsrl_pi0: 20 sim / 30 real; ajwagen/dsrl and RLPD: 20);
+    ``None`` keeps the preset's (20)."""
     actor_update_every: int | None = None
     """The actor and temperature step once per this many critic steps (1: SAC's, dsrl_pi0's;
     ``utd_ratio``: REDQ's and RLPD's, once per chunk); ``None`` keeps the preset's."""
-    burst_updates: int = 0
+    burst_updates: int = 1000
     """Extra SAC updates run once, right after the warm-up episodes (dsrl_pi0: 5 000 after its
-    first real trajectory); 0 turns the burst off."""
+    first real trajectory; 1 000 here, about 20 s on one core); 0 turns the burst off."""
     temperature_lr: float | None = None
     """Adam rate of log(alpha); ``None`` keeps the preset's (the paper's 3e-4)."""
     init_temperature: float | None = None
@@ -119,14 +120,14 @@ class AdaptConfig:
     """Critic ensemble size (dsrl_pi0: 10 in sim, 2 on the robot; HIL-SERL 2; RLPD 10)."""
     critic_reduction: str | None = None
     """``min`` or ``mean`` over the ensemble (dsrl_pi0: mean with 10 in sim, min with 2 on the robot)."""
-    reward: str = "success"
+    reward: str = "minus_one"
     """Chunk reward: ``success`` (1 on the chunk that solves the task, else 0) or ``minus_one``
     (-1 per chunk, 0 on the success chunk: dsrl_pi0's). Success ends the episode (no bootstrap)
     under both; a time limit bootstraps."""
-    discount: str = "chunk"
+    discount: str = "step"
     """``chunk``: gamma per executed chunk (ajwagen/dsrl); ``step``: ``gamma ** execute_steps`` per
     chunk, i.e. gamma per control step (dsrl_pi0's ``discount ** query_freq``)."""
-    intervention_batch_fraction: float = 0.0
+    intervention_batch_fraction: float = 0.5
     """UniSteer: fraction of every SAC batch (critic and actor) drawn from the corrected
     transitions (HIL-SERL / RLPD: 0.5), the rest from the whole RL buffer; 0 samples uniformly."""
     # --- UniSteer ----------------------------------------------------------------------------

@@ -288,9 +288,10 @@ def build_preset(
     expected_minutes: float,
     common: dict[str, Any] | None = None,
 ) -> ExperimentPreset:
-    """What every preset shares: the settings common to all methods (noise bound, SAC preset,
-    update-to-data ratio, one pure-human trajectory per round), Tables 2 and 4 restricted to the
-    preset's tasks, and Table 3's solvers."""
+    """What every preset shares: the settings common to all methods (noise bound, SAC preset, one
+    pure-human trajectory per round; the learner's settings are the SAC preset's and AdaptConfig's
+    defaults, chosen by benchmarks/settings.py), Tables 2 and 4 restricted to the preset's tasks,
+    and Table 3's solvers."""
     t2, t4 = table2_default(), table4_default()
     t2.tasks = t4.tasks = tuple(t for t in t2.tasks if t in tasks) or tuple(tasks[:1])
     return ExperimentPreset(
@@ -303,7 +304,6 @@ def build_preset(
             "eval_every_rounds": eval_every_rounds,
             "noise_bound": 2.0,
             "sac_preset": "cpu",
-            "utd_ratio": 2,
             "pure_human_per_round": 1,
             **(common or {}),
         },

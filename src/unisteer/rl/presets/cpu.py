@@ -1,7 +1,12 @@
-"""Same algorithm and rates as ``paper``, with 2 x 256 networks that train on a 2-core CPU."""
+"""The learner unisteer runs on a 2-core CPU: the paper's rates with 2 x 256 networks, and the
+settings the settings benchmark chose (docs/rl.md, "Which settings, and why"): the hard TD backup
+(dsrl_pi0, HIL-SERL, RLPD) and 20 SAC updates per chunk (dsrl_pi0 in sim, ajwagen/dsrl, RLPD),
+about 0.3 s of updates per 0.53 s chunk on one free core."""
 
 from unisteer.rl.config import SACConfig
 
 
 def config() -> SACConfig:
-    return SACConfig(actor_hidden_dims=(256, 256), critic_hidden_dims=(256, 256))
+    return SACConfig(
+        actor_hidden_dims=(256, 256), critic_hidden_dims=(256, 256), backup_entropy=False, utd_ratio=20
+    )

@@ -1,7 +1,14 @@
-"""The paper's learner (appendix hyperparameter table): 3 x 1024 actor and critics. GPU-sized."""
+"""The paper's learner (appendix hyperparameter table): 3 x 1024 actor and critics, GPU-sized, with
+the same algorithmic settings as ``cpu`` (hard backup, 20 updates per chunk; docs/rl.md). On a GPU
+dsrl_pi0 runs 30 updates per chunk on the robot; set ``utd_ratio=30`` for that."""
 
 from unisteer.rl.config import SACConfig
 
 
 def config() -> SACConfig:
-    return SACConfig(actor_hidden_dims=(1024, 1024, 1024), critic_hidden_dims=(1024, 1024, 1024))
+    return SACConfig(
+        actor_hidden_dims=(1024, 1024, 1024),
+        critic_hidden_dims=(1024, 1024, 1024),
+        backup_entropy=False,
+        utd_ratio=20,
+    )
