@@ -454,11 +454,9 @@ def main(argv: list[str] | None = None) -> int:
             new = extract(spec.config, spec.label.split("/")[0], run_dir)
             new["run_seconds"] = old.get("run_seconds")
             record_path(args.results, spec).write_text(json.dumps(new, indent=1))
-    records = [
-        json.loads(record_path(args.results, s).read_text())
-        for s in plan.runs
-        if record_path(args.results, s).exists()
-    ]
+    # The report covers every record under <results>/runs, this invocation's and earlier ones'.
+    records = [json.loads(p.read_text()) for p in sorted((args.results / "runs").glob("*/*/*/seed*.json"))]
+    records = [r for r in records if r["family"] in FAMILIES]
     if not records:
         raise SystemExit("no finished runs to report")
     argv_txt = " ".join(sys.argv[1:]) if argv is None else " ".join(argv)
