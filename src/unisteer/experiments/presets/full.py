@@ -4,7 +4,10 @@ Budget: the paper's minutes per task scaled by 1/27 (45 min -> 3 000 steps = 1.7
 60 min -> 4 000 steps = 2.2; 100 min -> 6 700 steps = 3.7), the same for every method. Rounds of 8
 episodes (the paper's: DAgger's 8 human trajectories per round), 1 pure-human trajectory per round
 for UniSteer, an evaluation after every round. Measured: 54 min with ``--jobs 2`` on 2 free
-cores (docs/results/paper/RUN.md); resumable in pieces with ``--resume``.
+cores (docs/results/paper/RUN.md) with the learner and protocol of that run (2 updates per chunk,
+one evaluation mode). The current defaults (20 updates per chunk and a burst, both evaluation
+modes, HG-DAgger added) make a noise-space run 2-5 times slower (docs/results/settings/), so
+expect several hours; resumable in pieces with ``--resume``.
 """
 
 from __future__ import annotations
