@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import statistics
 import sys
 import time
@@ -28,6 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from machine import cpu_model
 from unisteer.rl import ReplayBuffer, SACAgent, StateEncoder, get_preset
 
 OBS_DIM, NOISE_SHAPE, BATCH, FILL = 64, (16, 7), 256, 10_000
@@ -35,16 +35,6 @@ NOISE_DIM = NOISE_SHAPE[0] * NOISE_SHAPE[1]
 UPDATES_PER_ROUND = {"cpu": 40, "paper": 20}
 DELAYED = 20
 """``actor_update_every`` of the delayed-actor contender: UTD 20 with the actor once per chunk."""
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
 
 
 def random_rows(n: int, seed: int) -> dict[str, np.ndarray]:

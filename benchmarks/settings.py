@@ -20,7 +20,6 @@ import argparse
 import functools
 import json
 import math
-import platform
 import sys
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from machine import cpu_model
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.metrics import read_metrics
 from unisteer.eval.intervals import wilson
@@ -306,10 +306,12 @@ def to_markdown(rows: list[dict[str, Any]], meta: dict[str, Any]) -> str:
     lines = [
         "# Learner settings: does noise-space SAC learn?",
         "",
-        f"Command: `{meta['command']}`",
+        "Commands (each ran the runs it lists; the report is rebuilt from every record under `runs/`):",
         "",
-        f"Machine: {meta['machine']}. Wall time {meta['minutes']:.0f} min for the runs executed in this "
-        "invocation (runs recorded earlier were reused).",
+        *[f"- `{c['command']}`: {c['runs']} runs, {c['minutes']:.0f} min wall" for c in meta["invocations"]],
+        "",
+        f"Machine: {meta['machine']}; other jobs shared the cores during the runs, so the wall times "
+        "(`min`) and update rates (`upd/s`) are upper and lower bounds of a free machine's.",
         "",
         "Each cell: mean ± sample std over the seeds, then the 95 % Wilson interval of the trials pooled "
         "over "
@@ -407,16 +409,6 @@ def plot(records: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--families", nargs="+", default=list(FAMILIES), choices=list(FAMILIES))
@@ -460,14 +452,22 @@ def main(argv: list[str] | None = None) -> int:
     if not records:
         raise SystemExit("no finished runs to report")
     argv_txt = " ".join(sys.argv[1:]) if argv is None else " ".join(argv)
+    # The invocations that ran the recorded runs, oldest first (a --report-only rebuild adds none).
+    out_json = args.results / "settings.json"
+    invocations = json.loads(out_json.read_text()).get("invocations", []) if out_json.exists() else []
+    if todo and not args.report_only:
+        invocations.append({
+            "command": f"OMP_NUM_THREADS=1 .venv/bin/python benchmarks/settings.py {argv_txt}".strip(),
+            "runs": len(todo),
+            "minutes": (time.perf_counter() - start) / 60,
+        })
     meta = {
-        "command": f".venv/bin/python benchmarks/settings.py {argv_txt}".strip(),
+        "invocations": invocations,
         "machine": f"{cpu_model()}, {__import__('os').cpu_count()} cores, no GPU",
-        "minutes": (time.perf_counter() - start) / 60,
     }
     rows = summarise(records)
     (args.results / "settings.json").write_text(
-        json.dumps({"meta": meta, "families": FAMILIES, "rows": rows}, indent=1)
+        json.dumps({"invocations": invocations, "meta": meta, "families": FAMILIES, "rows": rows}, indent=1)
     )
     (args.results / "settings.md").write_text(to_markdown(rows, meta))
     plot(records, args.results / "settings.png")
