@@ -38,7 +38,12 @@ import torch  # noqa: E402
 from unisteer.adapt.ceiling import correction_noise, steering_ceiling  # noqa: E402
 from unisteer.adapt.config import AdaptConfig  # noqa: E402
 from unisteer.adapt.evaluation import flow_agent  # noqa: E402
-from unisteer.adapt.generalist import GeneralistSpec, generalist_dir, pretrain_generalist  # noqa: E402
+from unisteer.adapt.generalist import (  # noqa: E402
+    GeneralistSpec,
+    base_generalist,
+    generalist_dir,
+    pretrain_generalist,
+)
 from unisteer.adapt.pretrain import pretrain  # noqa: E402
 from unisteer.adapt.steered import SteeredPolicy  # noqa: E402
 from unisteer.envs import TASKS  # noqa: E402
@@ -46,7 +51,7 @@ from unisteer.eval import evaluate  # noqa: E402
 from unisteer.policies import FlowMatchingPolicy  # noqa: E402
 
 SPLITS = ("id", "ood", "overall")
-BASES = ("task", "generalist")
+BASES = ("task", "generalist", "generalist_strict")
 
 
 def costs(base: str, policy_dir: Path, runs: Path) -> dict:
@@ -55,9 +60,10 @@ def costs(base: str, policy_dir: Path, runs: Path) -> dict:
     meta = json.loads((policy_dir / "pretrain.json").read_text())
     if base == "task":
         return {"pretrain_seconds": meta["seconds"], "final_loss": meta["final_loss"]}
-    g = json.loads((generalist_dir(runs, GeneralistSpec()) / "pretrain.json").read_text())
+    gspec = base_generalist(base)
+    g = json.loads((generalist_dir(runs, gspec) / "pretrain.json").read_text())
     return {
-        "generalist": str(generalist_dir(runs, GeneralistSpec())),
+        "generalist": str(generalist_dir(runs, gspec)),
         "corpus_seconds": sum(g["corpus_seconds"].values()),
         "corpus_pairs": g["corpus_pairs"],
         "corpus_success_rate": g["corpus_success_rate"],
@@ -153,13 +159,13 @@ def to_markdown(data: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def stage_pretrain(runs: Path, tasks: list[str]) -> None:
+def stage_pretrain(runs: Path, tasks: list[str], base: str) -> None:
     start = time.perf_counter()
-    gdir = pretrain_generalist(GeneralistSpec(), runs_dir=runs, progress=True)
+    gdir = pretrain_generalist(base_generalist(base), runs_dir=runs, progress=True)
     print(f"generalist: {gdir} ({time.perf_counter() - start:.0f} s)", flush=True)
     for task in tasks:
         t0 = time.perf_counter()
-        spec = AdaptConfig(task=task, base="generalist").pretrain_spec()
+        spec = AdaptConfig(task=task, base=base).pretrain_spec()
         out = pretrain(spec, runs_dir=runs, progress=False)
         print(f"warm-up {task}: {out} ({time.perf_counter() - t0:.0f} s)", flush=True)
 
@@ -181,7 +187,7 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     if args.stage == "pretrain":
-        stage_pretrain(args.runs, args.tasks)
+        stage_pretrain(args.runs, args.tasks, args.bases[-1] if args.bases[-1] != "task" else "generalist")
         return
     if args.merge:
         parts = [json.loads(p.read_text()) for p in args.merge]
@@ -200,6 +206,7 @@ def main() -> None:
         "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, "
         f"torch {torch.__version__}",
         "generalist_base": GeneralistSpec().name,
+        "generalist_strict_base": GeneralistSpec(strict=True).name,
         "tasks": args.tasks,
         "bounds": args.bounds,
         "results": [],

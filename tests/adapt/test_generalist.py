@@ -64,6 +64,8 @@ def test_pretrain_dispatches_on_the_base_and_the_config_selects_it():
     spec = cfg.pretrain_spec()
     assert spec.base == "generalist" and spec.name == warmup_name(spec)
     assert "-warmup-generalist-" in spec.name and spec.name != AdaptConfig().pretrain_spec().name
+    strict = AdaptConfig(base="generalist_strict").pretrain_spec()
+    assert "-strict-" in strict.name and strict.name != spec.name
     with pytest.raises(ValueError, match="base must be one of"):
         AdaptConfig(base="pi0")
     with pytest.raises(ValueError, match="base must be one of"):

@@ -8,11 +8,14 @@ import pytest
 from unisteer.envs import TASKS, task_class
 from unisteer.envs.corpus import (
     CORPUS_REGIONS,
+    NEUTRAL,
     CorpusConfig,
     draw_placement,
     generate_task_corpus,
     held_out,
     holdout_region,
+    ood_bands,
+    variant_ranges,
 )
 from unisteer.envs.layouts import OOD
 
@@ -77,3 +80,25 @@ def test_corpus_config_is_validated():
         CorpusConfig(perturb_prob=1.5)
     with pytest.raises(ValueError, match="perturb_steps"):
         CorpusConfig(perturb_steps=(5, 2))
+
+
+@pytest.mark.parametrize("task", list(TASKS))
+def test_the_strict_corpus_holds_out_the_ood_bands_and_the_deployment_conditions(task):
+    """Strict: no draw has an OOD-defining parameter in its OOD band (not even the marginals), the
+    protocol's OOD trials are held out, and the variants avoid the deployment shift's side."""
+    cls = task_class(task)
+    bands = ood_bands(cls)
+    assert bands  # every task's OOD split is defined by at least one parameter
+    rng = np.random.default_rng(1)
+    for _ in range(2000):
+        p = draw_placement(task, rng, strict=True)
+        assert not any(lo <= p[n] <= hi for n, (lo, hi) in bands.items()), p
+    for trial in cls.eval_trials(seed=0, n_trials=40):
+        if trial.split == OOD:
+            assert held_out(cls, trial.placement, strict=True)
+    cfg = cls.default_config()
+    deploy = cfg.shift.at(cfg.shift_scale)
+    for name, (lo, hi) in variant_ranges(cls, away=True).items():
+        d, n = getattr(deploy, name), NEUTRAL[name]
+        assert lo <= n <= hi
+        assert not (lo < d < hi and d != n), (name, d, lo, hi)  # the deployment value is outside

@@ -174,7 +174,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="state (object poses) or image (side + wrist cameras + proprio; its own checkpoint)",
     )
     p.add_argument(
-        "--base", choices=("task", "generalist"), default="task",
+        "--base", choices=("task", "generalist", "generalist_strict"), default="task",
         help="task: fit the demos alone; generalist: warm the multi-task generalist up on them "
         "(pretrains the generalist on the simulated corpus first if it is not cached)",
     )

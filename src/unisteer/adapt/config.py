@@ -53,7 +53,8 @@ class AdaptConfig:
     base: str = "task"
     """The frozen base policy: ``task`` (fitted to the ``n_demos`` demonstrations alone, preset
     ``policy_preset``) or ``generalist`` (the multi-task generalist pretrained on the simulated
-    corpus, warmed up on the same demonstrations; docs/policy.md "The generalist")."""
+    corpus, warmed up on the same demonstrations; docs/policy.md "The generalist") or
+    ``generalist_strict`` (its strict corpus: OOD bands and deployment conditions held out too)."""
     demo_noise: float = 0.002
     """Position noise std (m) of the demonstrator that records the pretraining demos."""
     demo_speed_jitter: float = 0.3
@@ -193,7 +194,7 @@ class AdaptConfig:
             "schedule": (self.schedule, SCHEDULES),
             "supervision": (self.supervision, SUPERVISIONS),
             "obs_mode": (self.obs_mode, ("state", "image")),
-            "base": (self.base, ("task", "generalist")),
+            "base": (self.base, ("task", "generalist", "generalist_strict")),
             "actor_obs": (self.actor_obs, ACTOR_OBS),
             "target_handling": (self.target_handling, TARGET_HANDLING),
             "sft_output": (self.sft_output, ("mean", "sample")),

@@ -43,6 +43,8 @@ class GeneralistSpec:
         preset: policy preset (``generalist``).
         steps: gradient steps (None: the preset's ``train_steps``).
         seed: weight initialisation and batch order.
+        strict: the strict corpus (``CorpusConfig.strict``: OOD bands and deployment conditions
+            held out too); adds ``-strict`` to the names.
     """
 
     tasks: tuple[str, ...] = ("pick_spoon", "stack_blocks", "insert_square", "fold_towel")
@@ -51,6 +53,7 @@ class GeneralistSpec:
     preset: str = "generalist"
     steps: int | None = None
     seed: int = 0
+    strict: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "tasks", tuple(self.tasks))
@@ -65,20 +68,29 @@ class GeneralistSpec:
     @property
     def corpus_name(self) -> str:
         counts = "-".join(f"{t}{n}" for t, n in zip(self.tasks, self.corpus_episodes, strict=True))
-        return f"{counts}-seed{self.corpus_seed}"
+        return f"{counts}-seed{self.corpus_seed}{'-strict' if self.strict else ''}"
 
     @property
     def name(self) -> str:
         steps = "" if self.steps is None else f"-s{self.steps}"
         total = sum(self.corpus_episodes)
         corpus = f"{len(self.tasks)}tasks-e{total}-c{self.corpus_seed}"
-        return f"generalist-{self.preset}-{corpus}-seed{self.seed}{steps}"
+        strict = "-strict" if self.strict else ""
+        return f"generalist-{self.preset}-{corpus}{strict}-seed{self.seed}{steps}"
+
+
+def base_generalist(base: str) -> GeneralistSpec:
+    """The generalist a ``PretrainSpec.base`` warms up: ``generalist`` -> ``GeneralistSpec()``,
+    ``generalist_strict`` -> ``GeneralistSpec(strict=True)``."""
+    if base not in ("generalist", "generalist_strict"):
+        raise ValueError(f"base {base!r} is not a generalist base")
+    return GeneralistSpec(strict=base == "generalist_strict")
 
 
 def warmup_name(spec: Any, generalist: GeneralistSpec | None = None) -> str:
     """The checkpoint name of ``spec`` (a ``PretrainSpec``) warmed up from ``generalist``
     (default: ``GeneralistSpec()``): ``<task><demo style>-warmup-<generalist name>-n<N>-seed<s>``."""
-    generalist = generalist or GeneralistSpec()
+    generalist = generalist or base_generalist(spec.base)
     steps = "" if spec.steps is None else f"-s{spec.steps}"
     recipe = f"{spec.task}{spec.demo_style}{spec.mode_suffix}"
     return f"{recipe}-warmup-{generalist.name}-n{spec.n_demos}-seed{spec.seed}{steps}"
@@ -106,7 +118,7 @@ def ensure_task_corpus(
         with np.load(data) as f:
             return f["states"], f["chunks"], json.loads(meta_path.read_text())
     k = spec.tasks.index(task)
-    cfg = CorpusConfig(episodes_per_task=spec.corpus_episodes[k], seed=spec.corpus_seed)
+    cfg = CorpusConfig(episodes_per_task=spec.corpus_episodes[k], seed=spec.corpus_seed, strict=spec.strict)
     corpus = generate_task_corpus(task, cfg, task_index=k, progress=progress)
     horizon = presets.get(spec.preset, state_dim=1).horizon
     states, chunks = chunk_dataset(corpus.episodes, horizon=horizon)
@@ -191,7 +203,7 @@ def warm_up(
 
     if spec.obs_mode != "state":
         raise ValueError("the generalist base is state-mode only for now (obs_mode='state')")
-    generalist = generalist or GeneralistSpec()
+    generalist = generalist or base_generalist(spec.base)
     if spec.task not in generalist.tasks:
         raise ValueError(f"the generalist was not pretrained on {spec.task!r} (tasks {generalist.tasks})")
     out = Path(runs_dir) / "policies" / warmup_name(spec, generalist)

@@ -30,9 +30,10 @@ import numpy as np
 from unisteer.policies import FlowMatchingPolicy, FlowMatchingPolicyConfig, presets, train_policy
 
 OBS_MODES = ("state", "image")
-BASES = ("task", "generalist")
+BASES = ("task", "generalist", "generalist_strict")
 """``task``: a policy fitted to the task's demonstrations alone; ``generalist``: the multi-task
-generalist (:mod:`unisteer.adapt.generalist`) warmed up on them."""
+generalist (:mod:`unisteer.adapt.generalist`) warmed up on them; ``generalist_strict``: the same
+on the strict corpus (OOD bands and deployment conditions held out too)."""
 
 
 @dataclass(frozen=True)
@@ -47,7 +48,7 @@ class PretrainSpec:
     demo_noise: float = 0.0  # the demonstrator's position noise std (m)
     demo_speed_jitter: float = 0.0  # per-episode demonstrator speed factor 1 + U(-j, j)
     obs_mode: str = "state"  # "state" (object poses) or "image" (two cameras + proprio)
-    base: str = "task"  # "task" (demos only) or "generalist" (the generalist warmed up on the demos)
+    base: str = "task"  # "task" (demos only), "generalist" / "generalist_strict" (warmed up on them)
 
     def __post_init__(self) -> None:
         if self.n_demos < 1:
@@ -72,7 +73,7 @@ class PretrainSpec:
     def name(self) -> str:
         steps = "" if self.steps is None else f"-s{self.steps}"
         recipe = f"{self.task}{self.demo_style}{self.mode_suffix}"
-        if self.base == "generalist":  # the preset is the generalist's (GeneralistSpec)
+        if self.base != "task":  # the preset is the generalist's (GeneralistSpec)
             from unisteer.adapt.generalist import warmup_name
 
             return warmup_name(self)
@@ -149,7 +150,7 @@ def pretrain(
     The directory holds ``model.safetensors`` + ``config.json`` (the policy) and ``pretrain.json``
     (the spec, the demonstrations used, and the initial / final training loss).
     """
-    if spec.base == "generalist":
+    if spec.base != "task":
         from unisteer.adapt.generalist import warm_up
 
         if force:

@@ -19,6 +19,12 @@ wider than the demonstrations:
 Only successful episodes are kept (the experts are not perfect everywhere; the success rate per
 task is reported in the corpus metadata).
 
+**Strict corpus** (``CorpusConfig.strict``, ``GeneralistSpec.strict``): any placement with an
+OOD-defining parameter (pick_spoon's ``y`` or ``yaw``, the blocks' and the peg's ``ay`` / ``py``,
+the towel's ``yaw``) inside its grown OOD band is held out, whatever the other parameters, and the
+object / table variants are drawn only on the side of the demonstration conditions away from the
+task's deployment shift, so neither the OOD marginals nor the deployment conditions are seen.
+
 **Hold-out.** A placement is held out if it lies in the task's OOD region *grown by a margin*
 (:data:`HOLDOUT_MARGIN_M` on positions, :data:`HOLDOUT_MARGIN_RAD` on ``*yaw`` angles; discrete
 choices as in the region), which contains every OOD cell of the evaluation protocol and every
@@ -128,22 +134,56 @@ def holdout_region(task_cls: Any) -> Region:
     return Region(bounds, dict(ood.choices))
 
 
-def held_out(task_cls: Any, placement: Mapping[str, float]) -> bool:
-    """Whether ``placement`` must never appear in the corpus (inside the grown OOD region)."""
+def ood_bands(task_cls: Any) -> dict[str, tuple[float, float]]:
+    """``name -> (low, high)``: the grown OOD range of every parameter that *defines* the OOD
+    split (its OOD bounds differ from its ID bounds; pick_spoon: ``y`` and ``yaw``)."""
+    grown, ood, iid = holdout_region(task_cls), task_cls.ood_region, task_cls.id_region
+    return {n: grown.bounds[n] for n in ood.bounds if ood.bounds[n] != iid.bounds.get(n)}
+
+
+def held_out(task_cls: Any, placement: Mapping[str, float], *, strict: bool = False) -> bool:
+    """Whether ``placement`` must never appear in the corpus: inside the grown OOD region, or
+    (``strict``) with *any* OOD-defining parameter inside its grown OOD band (:func:`ood_bands`),
+    whatever the other parameters (so not even the OOD marginals are seen)."""
+    if strict:
+        return any(lo <= placement[n] <= hi for n, (lo, hi) in ood_bands(task_cls).items())
     return holdout_region(task_cls).contains(placement)
 
 
-def draw_placement(task: str, rng: np.random.Generator, *, max_draws: int = 10_000) -> Placement:
-    """One corpus placement of ``task``: uniform over its corpus region, held-out and overlapping
-    draws rejected. Raises ``RuntimeError`` if ``max_draws`` draws were all rejected."""
+def draw_placement(
+    task: str, rng: np.random.Generator, *, strict: bool = False, max_draws: int = 10_000
+) -> Placement:
+    """One corpus placement of ``task``: uniform over its corpus region, held-out (``strict``:
+    see :func:`held_out`) and overlapping draws rejected. Raises ``RuntimeError`` if
+    ``max_draws`` draws were all rejected."""
     from unisteer.envs.registry import task_class
 
     cls, spec = task_class(task), CORPUS_REGIONS[task]
     for _ in range(max_draws):
         p = spec.region.sample(rng)
-        if spec.valid(p) and not held_out(cls, p):
+        if spec.valid(p) and not held_out(cls, p, strict=strict):
             return p
     raise RuntimeError(f"{task}: no admissible corpus placement in {max_draws} draws")
+
+
+NEUTRAL = {"table_dz": 0.0, "object_scale": 1.0, "mass_scale": 1.0, "friction_scale": 1.0}
+"""The demonstration conditions of each :data:`VARIANT_RANGES` field."""
+
+
+def variant_ranges(task_cls: Any, *, away: bool) -> dict[str, tuple[float, float]]:
+    """The variant ranges; with ``away`` each field is cut to the side of the demonstration
+    conditions *opposite* the task's deployment shift (e.g. tables only lower, since the shift
+    raises it; sizes only larger, since it shrinks the objects), so the deployment conditions are
+    held out too. Fields the shift leaves unchanged keep their whole range."""
+    if not away:
+        return dict(VARIANT_RANGES)
+    cfg = task_cls.default_config()
+    deploy = cfg.shift.at(cfg.shift_scale)
+    out = {}
+    for name, (lo, hi) in VARIANT_RANGES.items():
+        d, n = getattr(deploy, name), NEUTRAL[name]
+        out[name] = (lo, n) if d > n else (n, hi) if d < n else (lo, hi)
+    return out
 
 
 @dataclass(frozen=True)
@@ -157,6 +197,8 @@ class CorpusConfig:
         perturb_steps: ``(low, high)`` steps of the perturbation, inclusive.
         variants: draw a random object / table variant per episode (else the demonstration
             conditions).
+        strict: hold out the OOD bands of every OOD-defining parameter (:func:`held_out`) and
+            draw the variants away from the deployment shift (:func:`variant_ranges`).
         max_attempts_factor: give up after ``factor * episodes_per_task`` attempts on a task.
     """
 
@@ -165,6 +207,7 @@ class CorpusConfig:
     perturb_prob: float = 0.5
     perturb_steps: tuple[int, int] = (5, 25)
     variants: bool = True
+    strict: bool = False
     max_attempts_factor: int = 4
 
     def __post_init__(self) -> None:
@@ -193,8 +236,8 @@ class TaskCorpus:
         return len(self.episodes) / max(1, self.attempts)
 
 
-def _variant(rng: np.random.Generator) -> ShiftSpec:
-    return ShiftSpec(**{k: float(rng.uniform(lo, hi)) for k, (lo, hi) in VARIANT_RANGES.items()})
+def _variant(rng: np.random.Generator, ranges: Mapping[str, tuple[float, float]]) -> ShiftSpec:
+    return ShiftSpec(**{k: float(rng.uniform(lo, hi)) for k, (lo, hi) in ranges.items()})
 
 
 def _style(rng: np.random.Generator) -> dict[str, float]:
@@ -229,8 +272,8 @@ def rollout_corpus_episode(task: str, rng: np.random.Generator, cfg: CorpusConfi
     from unisteer.envs.registry import task_class
 
     cls = task_class(task)
-    placement = draw_placement(task, rng)
-    variant = _variant(rng) if cfg.variants else ShiftSpec()
+    placement = draw_placement(task, rng, strict=cfg.strict)
+    variant = _variant(rng, variant_ranges(cls, away=cfg.strict)) if cfg.variants else ShiftSpec()
     style = _style(rng)
     config = dataclasses.replace(cls.default_config(), shift=variant, shift_scale=1.0)
     env = cls(config, obs_mode="state", shift=True)
