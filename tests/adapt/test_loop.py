@@ -51,10 +51,10 @@ def test_dsrl_learns_only_in_noise_space(tmp_path, base_policy):
 def test_unisteer_beats_dsrl_at_the_same_budget(tmp_path, base_policy):
     """pick_spoon under the shift: the base policy fails every OOD placement. With the same
     interaction budget and seed, human corrections inverted into noise targets beat noise-space
-    RL alone."""
+    RL alone (a light learner, 2 updates per chunk and no burst, keeps it a few minutes)."""
     finals = {}
     for method in ("unisteer", "dsrl"):
-        cfg = AdaptConfig(method=method, total_env_steps=2000, seed=0)
+        cfg = AdaptConfig(method=method, total_env_steps=2000, seed=0, utd_ratio=2, burst_updates=0)
         _run(cfg, tmp_path / method, base_policy)
         summary = json.loads((tmp_path / method / "summary.json").read_text())
         assert summary["initial"]["eval/ood"] == 0.0
@@ -116,10 +116,9 @@ def test_schedule_order(tmp_path, base_policy, schedule, expected):
     cfg = AdaptConfig(
         method="unisteer",
         schedule=schedule,
-        utd_ratio=1,
         sft_updates_per_chunk=1,
         total_env_steps=10_000,
-        **SMALL,
+        **{**SMALL, "utd_ratio": 1},
     )
     run = Adaptation(cfg, tmp_path / schedule, policy=base_policy, progress=False)
     calls: list[list[str]] = []
