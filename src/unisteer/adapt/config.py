@@ -42,7 +42,8 @@ class AdaptConfig:
     """Seeds the actor/critic, the noise draws, the training placements and the simulated human."""
     # --- base policy -------------------------------------------------------------------------
     policy_preset: str = "cpu"
-    """Preset of the built-in FlowMatchingPolicy pretrained on the demonstrations."""
+    """Preset of the built-in FlowMatchingPolicy pretrained on the demonstrations (``base="task"``;
+    a generalist base uses its own, ``GeneralistSpec.preset``)."""
     n_demos: int = 30
     """Demonstrations the base policy is pretrained on (the paper warms pi0 up on 30)."""
     policy_seed: int = 0
