@@ -23,8 +23,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import statistics
 import time
 from pathlib import Path
@@ -32,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from learner import cpu_model
+from machine import machine_info
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.learner import actor_obs_spec, build_noise_agent, steered_policy
 from unisteer.policies import FlowMatchingPolicy
@@ -145,14 +143,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     rows = [measure(v, args.threads, args.updates, args.act) for v in ("state", "prefix", "cnn")]
     render = render_ms(50)
-    machine = {
-        "cpu": cpu_model(),
-        "logical_cpus": os.cpu_count(),
-        "loadavg": list(os.getloadavg()),
-        "platform": platform.platform(),
-        "torch": torch.__version__,
-        "threads": args.threads,
-    }
+    machine = machine_info(args.threads)
     ref = {r["view"]: r for r in rows}["prefix"]
     th = " | ".join(f"SAC updates/s, {t} thr." for t in args.threads)
     lines = [

@@ -13,13 +13,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 from pathlib import Path
 
 import torch
 
-from learner import NOISE_SHAPE, OBS_DIM, control_latency, cpu_model
+from learner import NOISE_SHAPE, OBS_DIM, control_latency
+from machine import machine_info
 from unisteer.policies import FlowMatchingPolicy, presets
 from unisteer.rl import SACAgent, StateEncoder, get_preset
 
@@ -62,14 +61,7 @@ def main(argv: list[str] | None = None) -> int:
                     "step_deterministic_ms": lat["deterministic_ms"],
                 }
             )
-    machine = {
-        "cpu": cpu_model(),
-        "logical_cpus": os.cpu_count(),
-        "loadavg": list(os.getloadavg()),
-        "platform": platform.platform(),
-        "torch": torch.__version__,
-        "threads": 1,
-    }
+    machine = machine_info(1)
     lines = [
         "# Control latency (one observation, one core)",
         "",

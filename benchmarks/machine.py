@@ -15,3 +15,19 @@ def cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or "unknown"
+
+
+def machine_info(threads: object) -> dict[str, object]:
+    """The machine block every benchmark JSON carries: CPU, cores, load, platform, torch, threads."""
+    import os
+
+    import torch
+
+    return {
+        "cpu": cpu_model(),
+        "logical_cpus": os.cpu_count(),
+        "loadavg": list(os.getloadavg()),
+        "platform": platform.platform(),
+        "torch": torch.__version__,
+        "threads": threads,
+    }
