@@ -194,6 +194,9 @@ def main() -> None:
         data = {**parts[0], "results": [r for p in parts for r in p["results"]]}
         data["seconds"] = sum(p["seconds"] for p in parts)
         data["command"] = " ; ".join(p["command"] for p in parts)
+        data["tasks"] = [t for t in TASKS_ORDER if any(r["task"] == t for r in data["results"])]
+        data["generalist_base"] = GeneralistSpec().name
+        data["generalist_strict_base"] = GeneralistSpec(strict=True).name
         data["results"].sort(key=lambda r: (TASKS_ORDER.index(r["task"]), BASES.index(r["base"])))
         args.json.write_text(json.dumps(data, indent=1))
         md = to_markdown(data)
