@@ -104,8 +104,19 @@ def correction_records(run_dir: Path) -> list[bytes]:
 
 
 def metrics_without_timing(run_dir: Path) -> list[dict[str, Any]]:
+    """The run's metric records without their timing fields (keys with ``seconds``) and without
+    the ``resume`` records (the counters of what each resume moved aside; a straight run has none)."""
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    return [{k: v for k, v in r.items() if "seconds" not in k} for r in rows]
+    return [{k: v for k, v in r.items() if "seconds" not in k} for r in rows if r.get("kind") != "resume"]
+
+
+def resume_records(run_dir: Path) -> dict[str, int]:
+    """Totals of the run's ``resume`` metric records: how many, and the torn records and bytes and
+    the correction records they moved aside."""
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    rows = [r for r in rows if r.get("kind") == "resume"]
+    return {"records": len(rows), **{k: sum(r[f"resume/{k}"] for r in rows)
+                                     for k in ("torn_records", "torn_bytes", "set_aside_records")}}
 
 
 def compare(straight: Path, killed: Path) -> dict[str, Any]:
@@ -124,6 +135,7 @@ def compare(straight: Path, killed: Path) -> dict[str, Any]:
         "metric_records_differing": differing,
         "metrics_identical": ma == mb,
         "resume_summary": summary,
+        "resume_metric_records": resume_records(killed),
         "side_files": sorted(p.name for p in killed.iterdir() if ".aside-" in p.name or ".torn-" in p.name),
     }
 

@@ -36,9 +36,10 @@ def user_errors() -> tuple[type[BaseException], ...]:
     """The exceptions the entry point reports as one line with exit status 2: a
     :class:`~unisteer.errors.UserError` and the errors of damaged run files."""
     from unisteer.adapt.checkpoint import CheckpointError
+    from unisteer.adapt.metrics import MetricsError
     from unisteer.rl.journal import JournalError
 
-    return (UserError, CheckpointError, JournalError)
+    return (UserError, CheckpointError, JournalError, MetricsError)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -66,3 +66,42 @@ def test_a_damaged_checkpoint_names_the_file(tmp_path, damage):
     with pytest.raises(CheckpointError) as err:
         load_checkpoint(path)
     assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def _framed(payload: bytes) -> bytes:
+    import struct
+    import zlib
+
+    from unisteer.adapt.checkpoint import MAGIC
+
+    return MAGIC + struct.pack("<QI", len(payload), zlib.crc32(payload)) + payload
+
+
+def test_a_crafted_pickle_with_a_valid_header_and_checksum_is_refused(tmp_path):
+    import io
+
+    marker = tmp_path / "pwned"
+    bio = io.BytesIO()
+    torch.save({"config": {}, "state": {}, "agent": _Payload(marker)}, bio)
+    path = tmp_path / "checkpoint.pt"
+    path.write_bytes(_framed(bio.getvalue()))
+    with pytest.raises(CheckpointError, match="Unsupported global"):
+        load_checkpoint(path)
+    assert not marker.exists()
+
+
+def test_one_flipped_byte_is_a_checksum_mismatch_and_the_file_is_kept(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    save_checkpoint({"config": {}, "state": {}, "w": torch.randn(1000)}, path)
+    raw = bytearray(path.read_bytes())
+    raw[len(raw) // 2] ^= 0xFF
+    path.write_bytes(bytes(raw))
+    with pytest.raises(CheckpointError, match="checksum mismatch"):
+        load_checkpoint(path)
+    assert path.read_bytes() == bytes(raw)
+
+
+def test_a_checkpoint_without_the_header_is_still_read(tmp_path):
+    path = tmp_path / "checkpoint.pt"
+    torch.save({"config": {"x": 1}, "state": {"round": 3}}, path)  # the format before the header
+    assert load_checkpoint(path)["state"] == {"round": 3}

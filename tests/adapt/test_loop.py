@@ -145,8 +145,11 @@ def test_resume_continues_with_the_same_metrics(tmp_path, base_policy):
         return [{k: v for k, v in r.items() if k not in clock and "seconds" not in k} for r in rows]
 
     a, b = read_metrics(tmp_path / "straight"), read_metrics(tmp_path / "pieces")
+    resumes = [r for r in b if r["kind"] == "resume"]
+    b = [r for r in b if r["kind"] != "resume"]
     assert len(a) == len(b) == 5  # base eval, then (round, eval) x 2
     assert strip(a) == strip(b)
+    assert len(resumes) == 1 and resumes[0]["round"] == 1 and resumes[0]["resume/torn_records"] == 0
 
 
 def test_a_killed_run_keeps_every_completed_correction(tmp_path, base_policy):
@@ -164,6 +167,9 @@ def test_a_killed_run_keeps_every_completed_correction(tmp_path, base_policy):
     done = len(run.demo_buffer)
     assert rs.human_chunks > 0 and done > at_checkpoint
     del run  # killed: no checkpoint, no close
+    journal = tmp_path / "k" / "demo_buffer.journal"
+    torn = b"\xabREC" + b"\x00" * 9  # and killed inside an append: a torn final record
+    journal.write_bytes(journal.read_bytes() + torn)
     resumed = Adaptation(cfg, tmp_path / "k", policy=base_policy, resume=True, progress=False)
     # The corrections written after the checkpoint are moved aside (not lost), not re-added: the
     # replayed round regenerates them, and they are checked against the set-aside copies.
@@ -178,6 +184,11 @@ def test_a_killed_run_keeps_every_completed_correction(tmp_path, base_policy):
     assert [e["event"] for e in events] == ["resume", "replay_checked"]
     assert events[1]["replay_matched"] == done - at_checkpoint
     assert events[1]["replay_mismatched"] == events[1]["unreplayed"] == 0
+    # The torn record was moved aside, byte for byte, and counted in the metrics.
+    assert (tmp_path / "k" / "demo_buffer.journal.torn-1").read_bytes() == torn
+    resume_rec = read_metrics(tmp_path / "k", "resume")
+    assert [(r["resume/torn_records"], r["resume/torn_bytes"]) for r in resume_rec] == [(1, len(torn))]
+    assert resume_rec[0]["resume/set_aside_records"] == events[0]["set_aside"] > 0
 
 
 def test_non_empty_run_dir_needs_resume(tmp_path, base_policy):

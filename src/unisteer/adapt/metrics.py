@@ -3,7 +3,8 @@
 Every record carries ``kind`` (``train`` / ``round`` / ``eval``), ``env_steps`` (robot control
 steps so far, whoever acted), ``robot_seconds`` (``env_steps / 30 Hz``, the interaction time a real
 robot would have spent), ``wall_seconds`` (since the run started, resumed runs continue the count)
-and ``train_seconds`` (wall time minus evaluation time). The remaining keys are namespaced and
+and ``train_seconds`` (wall time minus evaluation time). A resumed run adds one ``resume`` record
+per resume (``resume/*``: what it moved aside, see :class:`~unisteer.adapt.run.RunBase`). The remaining keys are namespaced and
 documented in ``docs/adaptation.md``.
 """
 
@@ -44,10 +45,32 @@ class MetricLogger:
             self._writer.close()
 
 
+class MetricsError(ValueError):
+    """A ``metrics.jsonl`` line that is not a JSON object (the message names the file and offset)."""
+
+
 def read_metrics(run_dir: Path, kind: str | None = None) -> list[dict[str, Any]]:
-    """The records of ``run_dir/metrics.jsonl`` (optionally of one ``kind``), in order."""
+    """The records of ``run_dir/metrics.jsonl`` (optionally of one ``kind``), in order.
+
+    Raises :class:`MetricsError`, naming the file and the byte offset, for a line that is not a
+    JSON object: a torn final line (no newline; a resume moves such a tail aside before it appends)
+    or damage in the middle. The file is never modified here.
+    """
     path = Path(run_dir) / "metrics.jsonl"
     if not path.exists():
         return []
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    raw = path.read_bytes()
+    rows, pos = [], 0
+    for line in raw.splitlines(keepends=True):
+        if line.strip():
+            try:
+                row = json.loads(line)
+                if not isinstance(row, dict):
+                    raise ValueError("not a JSON object")
+            except ValueError:
+                what = "torn final record" if pos + len(line) == len(raw) and not line.endswith(b"\n") else (
+                    "corrupt record")
+                raise MetricsError(f"{path}: {what} at byte {pos}; the file was left as it is") from None
+            rows.append(row)
+        pos += len(line)
     return [r for r in rows if kind is None or r.get("kind") == kind]

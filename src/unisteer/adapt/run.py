@@ -257,6 +257,7 @@ class RunBase:
         if ck is not None and ck.get("fingerprint") != self.fingerprint:
             raise RunDirError(f"{self.run_dir / 'checkpoint.pt'}: made with another base policy")
         self.replay: ReplayCheck | None = None
+        self._resume_event: dict[str, Any] | None = None
         if resume:  # before _build reads the persisted data: rewind it to the checkpoint
             self.replay = self._rewind(ck)
         self._build(resume=resume)
@@ -266,6 +267,8 @@ class RunBase:
             self._watch_replay(self.replay)
         write_atomic(self.run_dir / "config.json", cfg.to_json())
         self.logger = MetricLogger(self.run_dir, tensorboard=tensorboard)
+        if resume and self._resume_event is not None:
+            self.logger.log("resume", self._resume_event)
 
     # ------------------------------------------------------------------ method hooks
     def _build(self, *, resume: bool) -> None:
@@ -423,11 +426,18 @@ class RunBase:
         state = LoopState(**ck["state"]) if ck else LoopState()
         metrics_aside = set_aside_tail(self.run_dir / "metrics.jsonl", state.metrics_offset)
         check = self._set_aside(state.demo_rows)
+        self._resume_event = None
         if ck or metrics_aside or check.expected or check.torn_bytes:
             event = {"event": "resume", "round": state.round, "env_steps": state.env_steps,
                      **check.record(), "metrics_aside": metrics_aside}
             with (self.run_dir / "resume.jsonl").open("a") as f:
                 f.write(json.dumps(event) + "\n")
+            # the counters in metrics.jsonl too (kind "resume"; a straight run has none)
+            self._resume_event = {"round": state.round, "env_steps": state.env_steps,
+                                  "resume/set_aside_records": len(check.expected),
+                                  "resume/torn_bytes": check.torn_bytes,
+                                  "resume/torn_records": int(check.torn_bytes > 0),
+                                  "resume/metrics_set_aside": int(metrics_aside is not None)}
         if check.expected or check.torn_bytes:
             torn = f"; a torn final record ({check.torn_bytes} bytes) moved to {check.torn_file}" if (
                 check.torn_bytes) else ""
