@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import signal
 import subprocess
 import sys
@@ -170,6 +169,49 @@ def soak(work: Path, runs: Path, *, kills: int, budget: int, method: str = "unis
     }
 
 
+def _git_commit() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True, check=True)
+    except (OSError, subprocess.CalledProcessError):
+        return None
+    return out.stdout.strip()
+
+
+def to_markdown(res: dict[str, Any]) -> str:
+    """A short results page of one soak (the JSON has every piece)."""
+    m, rs, rm = res["machine"], res["resume_summary"], res["resume_metric_records"]
+    ok = res["lost"] == 0 and res["duplicated"] == 0 and res["metrics_identical"]
+    return "\n".join([
+        "# Resume soak: SIGKILL at random moments, resume, compare with a straight run",
+        "",
+        f"Command (from the repository root): `{res['invocation']}`",
+        f"at commit `{res['git_commit']}`; every piece runs `{res['command']}`.",
+        f"Machine: {m['cpu']}, {m['logical_cpus']} logical CPUs ({m['note']}), {m['platform']}, "
+        f"torch {m['torch']}, 1 thread.",
+        "",
+        f"{res['kills']} SIGKILLs, each after a delay drawn uniformly from "
+        f"{res['delay_range_s'][0]:g}-{res['delay_range_s'][1]:.1f} s (it lands while starting, acting, "
+        f"learning, evaluating, appending or checkpointing); {res['rounds']} rounds.",
+        "",
+        "| | straight | killed and resumed |",
+        "|---|---|---|",
+        f"| correction records | {res['records_straight']} | {res['records_killed']} |",
+        f"| lost / duplicated | | {res['lost']} / {res['duplicated']} |",
+        f"| metric records (timing fields and resume records aside) | {res['metric_records_straight']} | "
+        f"{res['metric_records_killed']} ({res['metric_records_differing']} differ) |",
+        f"| wall seconds | {res['straight_seconds']:.0f} | {res['killed_seconds']:.0f} |",
+        "",
+        f"Resumes: {rs.get('resumes')} (a kill before the first checkpoint restarts the run); correction "
+        f"records written after a checkpoint and set aside: {rs.get('set_aside')}, regenerated "
+        f"identically by the replayed round {rs.get('replay_matched')}, differing "
+        f"{rs.get('replay_mismatched')}; torn final records moved aside: {rm['torn_records']} "
+        f"({rm['torn_bytes']} bytes; counted in the `resume` records of `metrics.jsonl`).",
+        "",
+        f"Target (issue 13): 0 lost, 0 duplicated, metrics identical: **{'met' if ok else 'not met'}**.",
+        "",
+    ])
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--kills", type=int, default=50)
@@ -182,14 +224,19 @@ def main() -> int:
     p.add_argument("--runs", type=Path, default=Path("runs"), help="cache of demos and base policies")
     p.add_argument("--work", type=Path, default=Path("runs/bench/soak_resume"))
     p.add_argument("--json", type=Path, default=Path("docs/results/soak_resume.json"))
+    p.add_argument("--md", type=Path, default=Path("docs/results/soak_resume.md"))
     args = p.parse_args()
     if args.work.exists() and any(args.work.iterdir()):
         raise SystemExit(f"{args.work} is not empty; remove it or pass another --work")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     res = soak(args.work, args.runs, kills=args.kills, budget=args.budget, method=args.method,
                seed=args.seed, min_delay=args.min_delay, max_delay=args.max_delay, kill_seed=args.kill_seed)
-    res["machine"] = f"{platform.node()} ({platform.processor() or platform.machine()}), shared"
+    from machine import machine_info  # beside this script
+
+    res["machine"] = {**machine_info(threads=1), "note": "2 cores shared with another job"}
     res["work_dir"] = str(args.work)
+    res["git_commit"] = _git_commit()
+    res["invocation"] = "OMP_NUM_THREADS=1 python benchmarks/soak_resume.py " + " ".join(sys.argv[1:])
     print(f"resume soak: {args.method}, budget {args.budget}, {res['rounds']} rounds, "
           f"{res['kills']} SIGKILLs at {args.min_delay:g}-{res['delay_range_s'][1]:.1f} s")
     print("| | straight | killed and resumed |\n|---|---|---|")
@@ -203,6 +250,8 @@ def main() -> int:
           f"{rs.get('replay_matched')}, differing {rs.get('replay_mismatched')}, torn bytes moved aside "
           f"{rs.get('torn_bytes')}")
     args.json.write_text(json.dumps(res, indent=1) + "\n")
+    if args.md is not None:
+        args.md.write_text(to_markdown(res))
     ok = res["lost"] == 0 and res["duplicated"] == 0 and res["metrics_identical"]
     return 0 if ok else 1
 
