@@ -226,6 +226,7 @@ def main() -> int:
     p.add_argument("--json", type=Path, default=Path("docs/results/soak_resume.json"))
     p.add_argument("--md", type=Path, default=Path("docs/results/soak_resume.md"))
     args = p.parse_args()
+    commit = _git_commit()  # at the start: the code every piece runs
     if args.work.exists() and any(args.work.iterdir()):
         raise SystemExit(f"{args.work} is not empty; remove it or pass another --work")
     args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -235,7 +236,7 @@ def main() -> int:
 
     res["machine"] = {**machine_info(threads=1), "note": "2 cores shared with another job"}
     res["work_dir"] = str(args.work)
-    res["git_commit"] = _git_commit()
+    res["git_commit"] = commit
     res["invocation"] = "OMP_NUM_THREADS=1 python benchmarks/soak_resume.py " + " ".join(sys.argv[1:])
     print(f"resume soak: {args.method}, budget {args.budget}, {res['rounds']} rounds, "
           f"{res['kills']} SIGKILLs at {args.min_delay:g}-{res['delay_range_s'][1]:.1f} s")
