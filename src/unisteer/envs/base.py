@@ -24,7 +24,14 @@ import gymnasium
 import mujoco
 import numpy as np
 
-from unisteer.envs.geometry import quat_from_rotvec, rot6d_from_quat, rotvec_from_quat, slerp_steps
+from unisteer.envs.geometry import (
+    quat_from_rotvec,
+    quat_from_yaw,
+    quat_mul,
+    rot6d_from_quat,
+    rotvec_from_quat,
+    slerp_steps,
+)
 from unisteer.envs.layouts import ID, OOD, PLACEMENT_PROTOCOL, EvalProtocol, Placement, Region, Trial
 from unisteer.envs.shift import ShiftSpec, apply_shift
 
@@ -231,12 +238,28 @@ class GripperTaskEnv(gymnasium.Env):
         raise NotImplementedError
 
     def _object_features(self) -> np.ndarray:
-        """Object features (float64, flat): pose (pos 3 + rot6d 6) of each ``feature_bodies`` entry."""
+        """Object features (float64, flat): pose (pos 3 + rot6d 6) of each ``feature_bodies`` entry,
+        as perceived: with the shift's ``pose_bias`` (zero without a shift)."""
         parts = [
-            np.concatenate([self.data.xpos[bid], rot6d_from_quat(self.data.xquat[bid])])
+            np.concatenate(
+                [
+                    self.perceived_pos(self.data.xpos[bid]),
+                    rot6d_from_quat(self.perceived_quat(self.data.xquat[bid])),
+                ]
+            )
             for bid in (self.model.body(n).id for n in self.feature_bodies)
         ]
         return np.concatenate(parts) if parts else np.zeros(0)
+
+    def perceived_pos(self, pos: np.ndarray) -> np.ndarray:
+        """World positions ``(..., 3)`` (m) as the state observation reports them: offset by the
+        shift's ``pose_bias[:3]`` (unchanged without a shift)."""
+        return np.asarray(pos, dtype=np.float64) + np.asarray(self.shift.pose_bias[:3])
+
+    def perceived_quat(self, quat: np.ndarray) -> np.ndarray:
+        """A world orientation ``(4,)`` (w, x, y, z) as the state observation reports it: turned
+        by the shift's ``pose_bias[3]`` (rad) about the vertical."""
+        return quat_mul(quat_from_yaw(self.shift.pose_bias[3]), np.asarray(quat, dtype=np.float64))
 
     # ------------------------------------------------------------------ geometry helpers
     @property

@@ -20,8 +20,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "(one parquet file per episode + manifest.json; see docs/envs.md).",
     )
     p.add_argument("--task", required=True, choices=sorted(TASKS))
-    p.add_argument("--n", type=positive_int, default=30,
-                   help="number of successful episodes to add (default 30)")
+    p.add_argument(
+        "--n", type=positive_int, default=30, help="number of successful episodes to add (default 30)"
+    )
     p.add_argument("--out", type=Path, default=None, help="store directory (default runs/demos/<task>)")
     p.add_argument("--seed", type=nonneg_int, default=0, help="base seed; attempt k resets with seed + k")
     p.add_argument("--obs-mode", choices=("state", "image"), default="state", help="also store images")

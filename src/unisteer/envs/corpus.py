@@ -85,8 +85,12 @@ CORPUS_REGIONS: dict[str, CorpusTask] = {
     "stack_blocks": CorpusTask(
         Region(
             {
-                "ax": (-0.18, 0.18), "ay": (-0.18, 0.18), "ayaw": (-0.8, 0.8),
-                "bx": (-0.18, 0.18), "by": (-0.18, 0.18), "byaw": (-0.8, 0.8),
+                "ax": (-0.18, 0.18),
+                "ay": (-0.18, 0.18),
+                "ayaw": (-0.8, 0.8),
+                "bx": (-0.18, 0.18),
+                "by": (-0.18, 0.18),
+                "byaw": (-0.8, 0.8),
             }
         ),
         separate=(("ax", "ay"), ("bx", "by")),
@@ -95,8 +99,11 @@ CORPUS_REGIONS: dict[str, CorpusTask] = {
     "insert_square": CorpusTask(
         Region(
             {
-                "px": (-0.18, 0.18), "py": (-0.18, 0.18), "pyaw": (-0.8, 0.8),
-                "hx": (-0.15, 0.15), "hy": (-0.12, 0.12),
+                "px": (-0.18, 0.18),
+                "py": (-0.18, 0.18),
+                "pyaw": (-0.8, 0.8),
+                "hx": (-0.15, 0.15),
+                "hy": (-0.12, 0.12),
             }
         ),
         separate=(("px", "py"), ("hx", "hy")),
@@ -250,9 +257,7 @@ def _style(rng: np.random.Generator) -> dict[str, float]:
 def _perturb(env: Any, rng: np.random.Generator, steps: int) -> bool:
     """Move the hand towards a random pose with a random opening for ``steps`` steps; returns
     whether the episode is still running."""
-    goal = np.array(
-        [rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), env.table_top + rng.uniform(0.03, 0.25)]
-    )
+    goal = np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), env.table_top + rng.uniform(0.03, 0.25)])
     yaw, openness = rng.uniform(-1.5, 1.5), rng.uniform(0.2, 1.0)
     for _ in range(steps):
         action = np.array([*(goal + rng.normal(0, 0.005, 3)), 0.0, 0.0, yaw, openness])

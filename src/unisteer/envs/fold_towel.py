@@ -42,6 +42,8 @@ class FoldTowelConfig(TaskConfig):
             friction_scale=0.6,
             camera_dpos=(0.03, 0.03, -0.02),
             camera_dpitch=0.05,
+            # perceived object poses off by (2, 2, 1.5) cm at the default shift_scale 0.1
+            pose_bias=(0.02 / 0.1, 0.02 / 0.1, 0.015 / 0.1, 0.0),
         )
     )
 
@@ -120,4 +122,10 @@ class FoldTowel(GripperTaskEnv):
         corners = (
             self.data.xpos[self._vert_bodies[self._corners]].ravel() if hasattr(self, "_corners") else []
         )
-        return np.concatenate([self.data.xpos[rod], rot6d_from_quat(self.data.xquat[rod]), corners])
+        return np.concatenate(
+            [
+                self.perceived_pos(self.data.xpos[rod]),
+                rot6d_from_quat(self.perceived_quat(self.data.xquat[rod])),
+                self.perceived_pos(np.reshape(corners, (-1, 3))).ravel(),
+            ]
+        )

@@ -37,6 +37,8 @@ class InsertSquareConfig(TaskConfig):
             friction_scale=0.6,
             camera_dpos=(0.03, 0.03, -0.02),
             camera_dpitch=0.05,
+            # perceived object poses off by (7, 0, 0) mm at the default shift_scale 0.3
+            pose_bias=(0.007 / 0.3, 0.0, 0.0, 0.0),
         )
     )
 

@@ -79,7 +79,6 @@ class Region:
             any(abs(placement[name] - v) <= tol for v in values) for name, values in self.choices.items()
         )
 
-
     def clamp(self, placement: Mapping[str, float]) -> Placement:
         """``placement`` with every bounded parameter clipped into its ``(low, high)``."""
         out = {k: float(v) for k, v in placement.items()}

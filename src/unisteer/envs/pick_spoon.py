@@ -38,6 +38,8 @@ class PickSpoonConfig(TaskConfig):
             friction_scale=0.6,
             camera_dpos=(0.03, 0.03, -0.02),
             camera_dpitch=0.05,
+            # perceived object poses off by (2, 2, 1.5) cm at the default shift_scale 2.0
+            pose_bias=(0.02 / 2.0, 0.02 / 2.0, 0.015 / 2.0, 0.0),
         )
     )
 

@@ -30,6 +30,13 @@ class ShiftSpec:
             priority, so their friction is the one used against the fingers and the table).
         camera_dpos: side-camera position offset (m), world frame.
         camera_dpitch: side-camera rotation about its own x axis (rad).
+        pose_bias: ``(dx, dy, dz, dyaw)`` (m, m, m, rad): the error of the object poses the
+            **state** observation reports, world frame: every perceived object position is offset
+            by ``(dx, dy, dz)`` and its orientation turned by ``dyaw`` about the vertical. It is the
+            state-mode counterpart of the camera shift (a miscalibrated camera-to-robot extrinsic
+            makes every perceived pose wrong by the same rigid error). Physics, the experts and the
+            simulated human are untouched (they see the scene itself); image observations carry
+            the camera shift instead, and proprio is exact.
     """
 
     table_dz: float = 0.0
@@ -38,6 +45,7 @@ class ShiftSpec:
     friction_scale: float = 1.0
     camera_dpos: tuple[float, float, float] = (0.0, 0.0, 0.0)
     camera_dpitch: float = 0.0
+    pose_bias: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         for name in ("object_scale", "mass_scale", "friction_scale"):
@@ -45,6 +53,8 @@ class ShiftSpec:
                 raise ValueError(f"ShiftSpec.{name} must be > 0, got {getattr(self, name)}")
         if len(self.camera_dpos) != 3:
             raise ValueError("ShiftSpec.camera_dpos must have 3 entries")
+        if len(self.pose_bias) != 4:
+            raise ValueError("ShiftSpec.pose_bias must have 4 entries (dx, dy, dz, dyaw)")
 
     def at(self, magnitude: float) -> ShiftSpec:
         """This shift at ``magnitude`` (0 = none, 1 = as declared, linear in between/beyond)."""
@@ -61,6 +71,7 @@ class ShiftSpec:
             friction_scale=mul(self.friction_scale),
             camera_dpos=tuple(float(v) * magnitude for v in self.camera_dpos),  # type: ignore[arg-type]
             camera_dpitch=self.camera_dpitch * magnitude,
+            pose_bias=tuple(float(v) * magnitude for v in self.pose_bias),  # type: ignore[arg-type]
         )
 
 

@@ -41,6 +41,8 @@ class StackBlocksConfig(TaskConfig):
             friction_scale=0.6,
             camera_dpos=(0.03, 0.03, -0.02),
             camera_dpitch=0.05,
+            # perceived object poses off by (2, 2, 1.5) cm at the default shift_scale 0.3
+            pose_bias=(0.02 / 0.3, 0.02 / 0.3, 0.015 / 0.3, 0.0),
         )
     )
 
