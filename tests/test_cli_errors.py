@@ -1,5 +1,6 @@
 """The ``unisteer`` error boundary: a table of bad commands, each a one-line error with exit
-status 2, run in an empty working directory that must stay empty (nothing is created before the
+status 2, for every sub-command of ``unisteer`` (checked against the parser), run in an empty
+working directory that must stay empty (nothing is created before the
 inputs are validated). The long jobs behind the commands are replaced by tripwires, so a command
 that got past validation fails the test instead of running."""
 
@@ -79,13 +80,29 @@ BAD = {
     "bench inversion --json <under a file>": (["bench", "inversion", "--json", "afile/x.json"], _setup_file),
     "bench inversion --md <a directory>": (["bench", "inversion", "--md", "adir"], _setup_dir),
     "experiment paper --preset nosuch": (["experiment", "paper", "--preset", "nosuch"], None),
+    "experiment paper --set nosuch=1": (["experiment", "paper", "--set", "nosuch=1"], None),
+    "experiment paper --set human.x=1": (["experiment", "paper", "--set", "human.x=1"], None),
+    "experiment paper --jobs 0": (["experiment", "paper", "--jobs", "0"], None),
+    "experiment paper --seeds a,b": (["experiment", "paper", "--seeds", "a,b"], None),
+    "demo --budget -5": (["demo", "--budget", "-5"], None),
+    "demo --task pick_fork": (["demo", "--task", "pick_fork"], None),
+    "demo --set nosuch=1": (["demo", "--set", "nosuch=1"], None),
+    "demo --set noise_bound=-1": (["demo", "--set", "noise_bound=-1"], None),
+    "demo --threads 0": (["demo", "--threads", "0"], None),
+    "adapt --threads 0": (A + ["--threads", "0"], None),
+    "pretrain --preset nosuch": (["pretrain", "--task", "pick_spoon", "--preset", "nosuch"], None),
+    "ceiling --policy /nonexistent": (["ceiling", "--task", "pick_spoon", "--policy", "/nonexistent"], None),
+    "bench inversion --threads 0": (["bench", "inversion", "--threads", "0"], None),
+    "bench nosuch": (["bench", "nosuch"], None),
+    "experiment nosuch": (["experiment", "nosuch"], None),
     "no command": ([], None),
 }
 
 
 JOBS = (("unisteer.adapt.run", "pretrain"), ("unisteer.adapt.pretrain", "pretrain"),
         ("unisteer.eval.protocol", "evaluate"), ("unisteer.flow.benchmark", "run"),
-        ("unisteer.envs.demos", "record_demos"), ("unisteer.adapt.ceiling", "steering_ceiling"))
+        ("unisteer.envs.demos", "record_demos"), ("unisteer.adapt.ceiling", "steering_ceiling"),
+        ("unisteer.experiments.runner", "execute_plan"))
 
 
 @pytest.mark.parametrize("name", list(BAD))
@@ -108,3 +125,13 @@ def test_bad_command_is_one_line_exit_2_and_creates_nothing(name, tmp_path, monk
     assert len(lines) == 1 and "Traceback" not in err, err
     assert lines[0].startswith("unisteer"), err
     assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+
+
+def test_the_table_covers_every_sub_command():
+    from unisteer.cli import build_parser
+
+    parser = build_parser()
+    sub = next(a for a in parser._actions if a.dest == "command")
+    covered = {argv[0] for argv, _ in BAD.values() if argv}
+    assert covered == set(sub.choices), set(sub.choices) - covered
+    assert len(BAD) >= 20

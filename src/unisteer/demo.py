@@ -11,24 +11,29 @@ import argparse
 import shutil
 from pathlib import Path
 
+from unisteer.errors import positive_int
+
 
 def run_demo(args: argparse.Namespace) -> int:
-    from unisteer.adapt.commands import run_adapt
+    from unisteer.adapt.commands import build_config, run_adapt
 
     out = Path(args.runs) / "demo" / f"{args.task}-unisteer"
-    if out.exists():
-        shutil.rmtree(out)  # the demo reruns the adaptation; demos and base policy stay cached
     ns = argparse.Namespace(task=args.task, method="unisteer", seed=0, budget=args.budget, set=args.set,
                             out=out, runs=args.runs, resume=False, no_progress=False, tensorboard=False,
                             threads=args.threads, obs_mode="state")
+    build_config(ns)  # a bad --set fails here, before the previous demo run is removed
+    if out.exists():
+        shutil.rmtree(out)  # the demo reruns the adaptation; demos and base policy stay cached
     return run_adapt(ns)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from unisteer.envs.registry import TASKS
+
     p = sub.add_parser("demo", help="a short UniSteer adaptation with the simulated human (make demo)")
-    p.add_argument("--task", default="pick_spoon")
-    p.add_argument("--budget", type=int, default=4000, help="interaction budget in env steps")
+    p.add_argument("--task", default="pick_spoon", choices=sorted(TASKS))
+    p.add_argument("--budget", type=positive_int, default=4000, help="interaction budget in env steps")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="AdaptConfig override (see adapt)")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="cache of demos and base policies")
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=positive_int, default=1)
     p.set_defaults(func=run_demo)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from unisteer.adapt.config import AdaptConfig
 from unisteer.errors import UserError
 from unisteer.experiments.config import ExperimentPreset, paper_env_steps
 from unisteer.experiments.plan import build_plan
@@ -89,13 +90,26 @@ def test_selecting_tables_selects_runs():
 
 
 def test_cli_set_applies_to_every_method_and_rejects_unknown_fields():
-    from unisteer.experiments.commands import _common_overrides
+    from unisteer.adapt.commands import parse_sets
 
-    common = _common_overrides(["noise_bound=4.0", "temperature_lr=None"])
+    common = parse_sets(["noise_bound=4.0", "temperature_lr=None"], groups=False)
     assert common == {"noise_bound": 4.0, "temperature_lr": None}
     plan = build_plan(get_preset("quick", common=common))
     assert {r.config.noise_bound for r in plan.runs} == {4.0}
-    with pytest.raises(UserError, match="unknown AdaptConfig field 'bogus'"):
-        _common_overrides(["bogus=1"])
+    with pytest.raises(UserError, match="unknown field 'bogus'"):
+        parse_sets(["bogus=1"], groups=False)
     with pytest.raises(UserError, match="key=value"):
-        _common_overrides(["noise_bound"])
+        parse_sets(["noise_bound"], groups=False)
+    with pytest.raises(UserError, match="only top-level fields"):
+        parse_sets(["human.p_takeover=0.5"], groups=False)
+
+
+def test_one_set_parser_nests_group_fields():
+    from unisteer.adapt.commands import parse_sets
+
+    assert parse_sets(["noise_bound=2", "seed=3", "task=x y"]) == {"noise_bound": 2, "seed": 3, "task": "x y"}
+    group = next(k for k, v in AdaptConfig().to_dict().items() if isinstance(v, dict))
+    leaf = next(iter(AdaptConfig().to_dict()[group]))
+    assert parse_sets([f"{group}.{leaf}=none"]) == {group: {leaf: None}}
+    with pytest.raises(UserError, match="unknown group 'nosuch'"):
+        parse_sets(["nosuch.x=1"])

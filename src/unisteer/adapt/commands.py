@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import fields
 from pathlib import Path
+from typing import Any
 
 import torch
 
@@ -17,7 +17,9 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--task", required=True, choices=sorted(TASKS))
     p.add_argument("--runs", type=Path, default=Path("runs"), help="cache of demos and base policies")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (1 is fastest for these small nets)")
+    p.add_argument(
+        "--threads", type=positive_int, default=1, help="torch threads (1 is fastest for these small nets)"
+    )
     p.add_argument("--no-progress", action="store_true")
 
 
@@ -43,6 +45,44 @@ def _parse_value(text: str):
         return text
 
 
+def parse_sets(items: list[str] | None, *, groups: bool = True) -> dict[str, Any]:
+    """The one ``--set KEY=VALUE`` parser (``adapt``, ``demo``, ``experiment paper``).
+
+    Values are JSON (``none`` is ``None``; anything that is not JSON is a string). Returns the
+    overrides as a nested dict (``human.p_takeover=0.5`` -> ``{"human": {"p_takeover": 0.5}}``);
+    every key must be an :class:`AdaptConfig` field (or a field of one of its groups, unless
+    ``groups=False``). Raises :class:`UserError` naming the item otherwise.
+    """
+    from unisteer.adapt.config import AdaptConfig
+
+    defaults = AdaptConfig().to_dict()
+    out: dict[str, Any] = {}
+    for item in items or []:
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise UserError(f"--set expects key=value, got {item!r}")
+        *parents, leaf = key.split(".")
+        if parents and not groups:
+            raise UserError(f"--set: {key!r}: a group field cannot be set here, only top-level fields")
+        known, target = defaults, out
+        for name in parents:
+            if not isinstance(known.get(name), dict):
+                raise UserError(f"--set: unknown group {name!r} in {key!r}")
+            known, target = known[name], target.setdefault(name, {})
+        if leaf not in known:
+            raise UserError(f"--set: unknown field {key!r}; AdaptConfig fields: {sorted(defaults)}")
+        target[leaf] = _parse_value(value)
+    return out
+
+
+def _merge(data: dict[str, Any], overrides: dict[str, Any]) -> None:
+    for key, value in overrides.items():
+        if isinstance(value, dict) and isinstance(data.get(key), dict):
+            _merge(data[key], value)
+        else:
+            data[key] = value
+
+
 def build_config(args: argparse.Namespace):
     """An :class:`AdaptConfig` from the flags and ``--set key=value`` overrides (``human.key=...``)."""
     from unisteer.adapt.config import AdaptConfig
@@ -50,20 +90,7 @@ def build_config(args: argparse.Namespace):
     data = AdaptConfig(task=args.task, method=args.method, seed=args.seed, obs_mode=args.obs_mode).to_dict()
     if args.budget is not None:
         data["total_env_steps"] = args.budget
-    for item in args.set or []:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise UserError(f"--set expects key=value, got {item!r}")
-        target = data
-        *parents, leaf = key.split(".")
-        for name in parents:
-            if name not in target or not isinstance(target[name], dict):
-                raise UserError(f"--set: unknown group {name!r} in {key!r}")
-            target = target[name]
-        if leaf not in target:
-            known = sorted(f.name for f in fields(AdaptConfig))
-            raise UserError(f"--set: unknown field {key!r}; AdaptConfig fields: {known}")
-        target[leaf] = _parse_value(value)
+    _merge(data, parse_sets(args.set))
     try:
         cfg = AdaptConfig.from_dict(data)
     except (ValueError, TypeError) as err:
@@ -124,6 +151,14 @@ def _bound(text: str) -> float | None:
     return value
 
 
+def _policy_dir(text: str) -> Path:
+    path = Path(text)
+    if not (path / "config.json").is_file() or not (path / "model.safetensors").is_file():
+        raise argparse.ArgumentTypeError(f"{path} is not a policy directory "
+                                         "(config.json + model.safetensors)")
+    return path
+
+
 def run_ceiling(args: argparse.Namespace) -> int:
     from unisteer.adapt.ceiling import steering_ceiling
     from unisteer.adapt.config import AdaptConfig
@@ -151,11 +186,12 @@ def run_ceiling(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     from unisteer.adapt.config import METHODS, AdaptConfig
+    from unisteer.policies.presets import PRESETS as POLICY_PRESETS
 
     p = sub.add_parser("pretrain", help="fit the frozen base policy to a task's demonstrations")
     _add_common(p)
     p.add_argument("--n-demos", type=positive_int, default=30)
-    p.add_argument("--preset", default="cpu", help="FlowMatchingPolicy preset (cpu, default)")
+    p.add_argument("--preset", default="cpu", choices=sorted(POLICY_PRESETS), help="policy preset")
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--steps", type=positive_int, default=None, help="gradient steps (default: the preset's)")
     recipe = AdaptConfig()  # the demonstration recipe that `unisteer adapt` pretrains with
@@ -214,7 +250,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     _add_common(c)
     c.add_argument(
-        "--policy", type=Path, default=None, help="base policy directory (default: the one adapt pretrains)"
+        "--policy", type=_policy_dir, default=None,
+        help="base policy directory (default: the one adapt pretrains)",
     )
     c.add_argument(
         "--bounds", type=_bound, nargs="+", default=[2.0, 4.0, None], help="noise bounds b; 'none' = exact"

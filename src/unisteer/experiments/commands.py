@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-from unisteer.errors import UserError
+from unisteer.errors import positive_int
 
 
 def _ints(text: str) -> tuple[int, ...]:
@@ -22,25 +22,6 @@ def _ints(text: str) -> tuple[int, ...]:
 
 def _names(text: str) -> tuple[str, ...]:
     return tuple(x.strip() for x in text.split(",") if x.strip())
-
-
-def _common_overrides(items: list[str]) -> dict:
-    """``--set key=value`` (JSON values) -> settings applied to every method (the preset's common)."""
-    from dataclasses import fields
-
-    from unisteer.adapt.commands import _parse_value
-    from unisteer.adapt.config import AdaptConfig
-
-    known = {f.name for f in fields(AdaptConfig)}
-    out = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep:
-            raise UserError(f"--set expects key=value, got {item!r}")
-        if key not in known:
-            raise UserError(f"--set: unknown AdaptConfig field {key!r}; known: {sorted(known)}")
-        out[key] = _parse_value(value)
-    return out
 
 
 def _command(args: argparse.Namespace) -> str:
@@ -66,6 +47,7 @@ def _command(args: argparse.Namespace) -> str:
 
 
 def run_paper(args: argparse.Namespace) -> int:
+    from unisteer.adapt.commands import parse_sets
     from unisteer.experiments.plan import build_plan
     from unisteer.experiments.presets import get_preset
     from unisteer.experiments.reference import ensure_zero_noise_reference
@@ -85,7 +67,7 @@ def run_paper(args: argparse.Namespace) -> int:
     if args.methods is not None:
         params["methods"] = args.methods
     if args.set:
-        params["common"] = _common_overrides(args.set)
+        params["common"] = parse_sets(args.set, groups=False)
     preset = get_preset(args.preset, **params)
     plan = build_plan(preset)
     out = args.out or Path(args.runs) / "experiments" / preset.name
@@ -125,14 +107,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--results", type=Path, default=None, help="results folder (default <out>/results)")
     a.add_argument("--runs", type=Path, default=Path("runs"), help="cache of demos and base policies")
     a.add_argument("--resume", action="store_true", help="skip finished runs, continue interrupted ones")
-    a.add_argument("--jobs", type=int, default=1, help="parallel runs (process pool; 1 = in-process)")
+    a.add_argument("--jobs", type=positive_int, default=1, help="parallel runs (1 = in-process)")
     a.add_argument("--tables", type=_ints, default=None, help="tables to run and report, e.g. 1,3")
     a.add_argument("--seeds", type=_ints, default=None, help="override the preset's seeds, e.g. 0,1,2")
     a.add_argument("--tasks", type=_names, default=None, help="override the preset's tasks, e.g. pick_spoon")
     a.add_argument(
         "--methods", type=_names, default=None, help="override Table 1's methods, e.g. unisteer,dsrl"
     )
-    a.add_argument("--budget", type=int, default=None, help="override the budget (env steps, every task)")
+    a.add_argument("--budget", type=positive_int, default=None, help="budget (env steps, every task)")
     a.add_argument(
         "--set",
         action="append",

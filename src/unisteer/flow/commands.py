@@ -8,7 +8,7 @@ from pathlib import Path
 
 import torch
 
-from unisteer.errors import writable_file
+from unisteer.errors import positive_int, writable_file
 
 
 def add_inversion_args(p: argparse.ArgumentParser) -> None:
@@ -18,7 +18,7 @@ def add_inversion_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--md", dest="md_path", type=writable_file, default=None,
                    help="write the Markdown tables here")
     p.add_argument("--cache", type=Path, default=Path("runs/cache"), help="trained-policy cache")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: one core)")
+    p.add_argument("--threads", type=positive_int, default=1, help="torch threads (default 1: one core)")
     p.add_argument("--no-progress", action="store_true")
 
 
