@@ -11,6 +11,7 @@ from unisteer.envs.base import GripperTaskEnv
 from unisteer.envs.fold_towel import FoldTowel
 from unisteer.envs.insert_square import InsertSquare
 from unisteer.envs.pick_spoon import PickSpoon
+from unisteer.envs.shift import ShiftSpec
 from unisteer.envs.stack_blocks import StackBlocks
 
 TASKS: dict[str, type[GripperTaskEnv]] = {
@@ -36,6 +37,7 @@ def make(
     shift: bool = True,
     image_size: int = 84,
     seed: int | None = None,
+    shift_spec: ShiftSpec | None = None,
     **overrides: Any,
 ) -> GripperTaskEnv:
     """Build a task environment.
@@ -46,6 +48,8 @@ def make(
         shift: apply the task's deployment shift (``False`` = demonstration conditions).
         image_size: camera resolution S (images are ``(S, S, 3)`` uint8).
         seed: if given, the environment is reset once with this seed.
+        shift_spec: replaces the task's declared shift (at magnitude 1; ``shift_scale`` still
+            applies), e.g. to try another perception bias.
         overrides: fields of the task's config dataclass, e.g. ``shift_scale=0.5``,
             ``episode_seconds=5``.
 
@@ -57,6 +61,8 @@ def make(
     if unknown:
         raise TypeError(f"{task}: unknown config overrides {sorted(unknown)}; valid: {cls.config_fields()}")
     config = dataclasses.replace(cls.default_config(), **overrides)
+    if shift_spec is not None:
+        config = dataclasses.replace(config, shift=shift_spec)
     env = cls(config, obs_mode=obs_mode, shift=shift, image_size=image_size)
     if seed is not None:
         env.reset(seed=seed)
