@@ -17,7 +17,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from unisteer.adapt.checkpoint import load_checkpoint
+from unisteer.adapt.checkpoint import load_checkpoint, path_from_run
 from unisteer.adapt.steered import SteeredAgent, SteeredPolicy
 from unisteer.policies import FlowMatchingPolicy
 
@@ -31,10 +31,13 @@ def load_run_agent(run_dir: Path, mode: str = "mode") -> tuple[SteeredAgent, dic
     from unisteer.rl import SACConfig
 
     ck = load_checkpoint(Path(run_dir) / "checkpoint.pt")
-    if not ck.get("policy_dir"):
+    policy_dir = path_from_run(ck.get("policy_dir"), run_dir)  # recorded relative to the run dir
+    if policy_dir is None:
         raise ValueError(f"{run_dir}: the run does not record its base policy directory")
+    if not (policy_dir / "config.json").is_file():
+        raise ValueError(f"{run_dir}: its base policy {policy_dir} is missing")
     cfg = AdaptConfig.from_dict(ck["config"])
-    steered = steered_policy(cfg, FlowMatchingPolicy.load(ck["policy_dir"]))
+    steered = steered_policy(cfg, FlowMatchingPolicy.load(policy_dir))
     agent = build_noise_agent(cfg, steered, sac=SACConfig.from_dict(ck["agent"]["config"]))
     agent.load_state_dict(ck["agent"])
     return actor_agent(steered, agent, mode, lambda obs: {k: v[None] for k, v in obs.items()}), ck["state"]

@@ -41,6 +41,21 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be read safely: truncated, corrupt, or holding non-plain objects."""
 
 
+def path_in_run(path: str | Path | None, run_dir: str | Path) -> str | None:
+    """``path`` as a run directory records it: relative to ``run_dir`` (so the directory can be
+    moved together with what it points to, and read from any working directory)."""
+    if path is None:
+        return None
+    return os.path.relpath(Path(path).absolute(), Path(run_dir).absolute())
+
+
+def path_from_run(stored: str | None, run_dir: str | Path) -> Path | None:
+    """The path a run directory recorded with :func:`path_in_run` (absolute ones as they are)."""
+    if not stored:
+        return None
+    return Path(stored) if Path(stored).is_absolute() else Path(run_dir) / stored
+
+
 def plain(obj: Any) -> Any:
     """``obj`` with numpy arrays turned into tensors and numpy scalars into Python numbers
     (recursively through dicts, lists and tuples); anything else is returned as is."""

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from unisteer.adapt.checkpoint import load_checkpoint, save_checkpoint
+from unisteer.adapt.checkpoint import load_checkpoint, path_in_run, save_checkpoint
 from unisteer.adapt.config import EVAL_MODES, AdaptConfig
 from unisteer.adapt.evaluation import eval_record, flow_agent
 from unisteer.adapt.learner import steered_policy
@@ -379,7 +379,7 @@ class RunBase:
                 "config": self.cfg.to_dict(),
                 "state": asdict(self.state),
                 "fingerprint": self.fingerprint,
-                "policy_dir": self.policy_dir,
+                "policy_dir": path_in_run(self.policy_dir, self.run_dir),
                 "human": self.human.state_dict() if self.human else None,
                 **self._extra_state(),
             },
@@ -511,7 +511,7 @@ class RunBase:
         after = policy_fingerprint(self.steered.policy)
         summary = {
             "config": self.cfg.to_dict(),
-            "policy_dir": self.policy_dir,
+            "policy_dir": path_in_run(self.policy_dir, self.run_dir),  # relative to the run dir
             "initial": evals[0] if evals else None,
             "final": evals[-1] if evals else None,
             "env_steps": self.state.env_steps,

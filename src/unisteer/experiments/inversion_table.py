@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from unisteer.adapt.checkpoint import path_from_run
 from unisteer.adapt.steered import SteeredPolicy
 from unisteer.experiments.config import Table3Config
 from unisteer.policies import FlowMatchingPolicy
@@ -50,9 +51,10 @@ def collect_corrections(run_dirs: list[Path]) -> list[Corrections]:
         rows = int(summary.get("correction_rows", 0))
         if rows == 0 or not journal.exists():
             continue
-        pdir = summary.get("policy_dir")
-        if not pdir:
+        recorded = path_from_run(summary.get("policy_dir"), run_dir)  # relative to the run dir
+        if recorded is None:
             raise ValueError(f"{run_dir}: summary.json has no policy_dir; cannot recompute cond")
+        pdir = str(recorded.resolve())
         if pdir not in policies:
             policies[pdir] = SteeredPolicy(FlowMatchingPolicy.load(pdir))
         buf = DemoBuffer.from_journal(journal, max(rows, 1), resume=False)
