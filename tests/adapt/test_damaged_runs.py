@@ -15,6 +15,7 @@ import torch
 from unisteer.adapt.checkpoint import CheckpointError
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.loop import Adaptation
+from unisteer.adapt.metrics import MetricsError
 from unisteer.policies import FlowMatchingPolicy
 from unisteer.rl.journal import JournalError, scan_journal
 
@@ -54,6 +55,14 @@ def _scramble_journal(d):
     p.write_bytes(bytes(raw))
 
 
+def _scramble_metrics(d):
+    p = d / "metrics.jsonl"
+    raw = bytearray(p.read_bytes())
+    mid = len(raw) // 2
+    raw[mid : mid + 20] = b"\x00garbage\x00" * 2
+    p.write_bytes(bytes(raw))
+
+
 def _half_checkpoint(d):
     p = d / "checkpoint.pt"
     p.write_bytes(p.read_bytes()[: p.stat().st_size // 2])
@@ -70,6 +79,7 @@ def _crafted_checkpoint(d):
 CASES = {
     "journal cut short": (_cut_journal, JournalError, "demo_buffer.journal"),
     "random bytes mid-journal": (_scramble_journal, JournalError, "corrupt record at byte"),
+    "random bytes mid-metrics": (_scramble_metrics, MetricsError, "metrics.jsonl: corrupt record at byte"),
     "half checkpoint": (_half_checkpoint, CheckpointError, "checkpoint.pt"),
     "garbage config": (_garbage_config, ValueError, "config.json"),
     "crafted pickle": (_crafted_checkpoint, CheckpointError, "checkpoint.pt"),

@@ -49,8 +49,9 @@ class MetricsError(ValueError):
     """A ``metrics.jsonl`` line that is not a JSON object (the message names the file and offset)."""
 
 
-def read_metrics(run_dir: Path, kind: str | None = None) -> list[dict[str, Any]]:
-    """The records of ``run_dir/metrics.jsonl`` (optionally of one ``kind``), in order.
+def read_metrics(run_dir: Path, kind: str | None = None, *, upto: int | None = None) -> list[dict[str, Any]]:
+    """The records of ``run_dir/metrics.jsonl`` (optionally of one ``kind``; only the first
+    ``upto`` bytes if given), in order.
 
     Raises :class:`MetricsError`, naming the file and the byte offset, for a line that is not a
     JSON object: a torn final line (no newline; a resume moves such a tail aside before it appends)
@@ -59,7 +60,7 @@ def read_metrics(run_dir: Path, kind: str | None = None) -> list[dict[str, Any]]
     path = Path(run_dir) / "metrics.jsonl"
     if not path.exists():
         return []
-    raw = path.read_bytes()
+    raw = path.read_bytes()[:upto]
     rows, pos = [], 0
     for line in raw.splitlines(keepends=True):
         if line.strip():

@@ -402,6 +402,7 @@ class RunBase:
             return None
         ck = load_checkpoint(path)
         self._check_same_config(ck["config"], path)
+        read_metrics(self.run_dir, upto=ck["state"].get("metrics_offset", 0))  # MetricsError if damaged
         return ck
 
     def _check_same_config(self, saved: Any, path: Path) -> None:
