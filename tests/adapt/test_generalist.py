@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 from tqdm.auto import tqdm
@@ -79,8 +80,14 @@ def test_one_corrected_episode_on_the_warmed_up_generalist(tmp_path, tiny):
     policy = FlowMatchingPolicy.load(wdir)
     before = {k: v.clone() for k, v in policy.state_dict().items()}
     cfg = AdaptConfig(
-        task="pick_spoon", method="unisteer", base="generalist", warmup_episodes=0,
-        episodes_per_round=1, pure_human_per_round=1, total_env_steps=10_000, sft_max_error=None,
+        task="pick_spoon",
+        method="unisteer",
+        base="generalist",
+        warmup_episodes=0,
+        episodes_per_round=1,
+        pure_human_per_round=1,
+        total_env_steps=10_000,
+        sft_max_error=None,
     )
     run = Adaptation(cfg, tmp_path / "run", runs_dir=runs, policy=policy, progress=False)
     try:
@@ -93,3 +100,40 @@ def test_one_corrected_episode_on_the_warmed_up_generalist(tmp_path, tiny):
     finally:
         run.close()
     assert all(torch.equal(before[k], v) for k, v in policy.state_dict().items())  # frozen
+
+
+TINY_IMAGE = GeneralistSpec(
+    tasks=("pick_spoon", "stack_blocks"), corpus_episodes=(1, 1), preset="cpu", steps=4, corpus_seed=1,
+    obs_mode="image",
+)  # fmt: skip
+
+
+def test_the_image_generalist_sees_cameras_from_corpus_to_warm_up(tmp_path):
+    torch.set_num_threads(1)
+    gdir = pretrain_generalist(TINY_IMAGE, runs_dir=tmp_path, progress=False)
+    assert gdir.name.endswith("-image-seed0-s4") and "-image" in TINY_IMAGE.corpus_name
+    general = FlowMatchingPolicy.load(gdir)
+    c = general.config
+    assert c.use_images and tuple(c.camera_names) == ("side", "wrist") and c.task_state_dims == (7, 7)
+    for task in TINY_IMAGE.tasks:  # the corpus stored both cameras, one frame per state
+        with np.load(tmp_path / "corpus" / TINY_IMAGE.corpus_name / f"{task}.npz") as f:
+            n = f["states"].shape[0]
+            assert (
+                n > 0
+                and f["side"].shape == f["wrist"].shape == (n, 84, 84, 3)
+                and f["side"].dtype == np.uint8
+            )
+            assert f["side"].std() > 0  # rendered, not blank
+    spec = PretrainSpec("pick_spoon", **{**WARM, "steps": 3, "n_demos": 1}, obs_mode="image")
+    wdir = warm_up(spec, runs_dir=tmp_path, generalist=TINY_IMAGE, progress=False)
+    warm = FlowMatchingPolicy.load(wdir)
+    assert warm.config.use_images and warm.config.task == "pick_spoon" and warm.config.state_dim == 7
+    env = make("pick_spoon", obs_mode="image")
+    obs, _ = env.reset(seed=0)
+    batch = {k: torch.as_tensor(v)[None] for k, v in obs.items()}
+    chunk = warm.sample(batch, noise=torch.zeros(1, 16, 7))
+    assert chunk.shape == (1, 16, 7) and torch.isfinite(chunk).all()
+    with pytest.raises(ValueError, match="cannot be warmed up in state mode"):
+        warm_up(PretrainSpec("pick_spoon", **WARM), runs_dir=tmp_path, generalist=TINY_IMAGE, progress=False)
+    with pytest.raises(ValueError, match="state-mode only"):
+        AdaptConfig(base="generalist_strict", obs_mode="image").pretrain_spec().name  # noqa: B018

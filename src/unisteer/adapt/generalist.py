@@ -45,6 +45,8 @@ class GeneralistSpec:
         seed: weight initialisation and batch order.
         strict: the strict corpus (``CorpusConfig.strict``: OOD bands and deployment conditions
             held out too); adds ``-strict`` to the names.
+        obs_mode: ``state`` (object poses + proprio) or ``image`` (both cameras through the
+            policy's CNN + proprio, :data:`IMAGE_GENERALIST`); adds ``-image`` to the names.
     """
 
     tasks: tuple[str, ...] = ("pick_spoon", "stack_blocks", "insert_square", "fold_towel")
@@ -54,8 +56,11 @@ class GeneralistSpec:
     steps: int | None = None
     seed: int = 0
     strict: bool = False
+    obs_mode: str = "state"
 
     def __post_init__(self) -> None:
+        if self.obs_mode not in ("state", "image"):
+            raise ValueError(f"obs_mode must be 'state' or 'image', got {self.obs_mode!r}")
         object.__setattr__(self, "tasks", tuple(self.tasks))
         object.__setattr__(self, "corpus_episodes", tuple(int(n) for n in self.corpus_episodes))
         if not self.tasks or len(set(self.tasks)) != len(self.tasks):
@@ -68,7 +73,8 @@ class GeneralistSpec:
     @property
     def corpus_name(self) -> str:
         counts = "-".join(f"{t}{n}" for t, n in zip(self.tasks, self.corpus_episodes, strict=True))
-        return f"{counts}-seed{self.corpus_seed}{'-strict' if self.strict else ''}"
+        image = "-image" if self.obs_mode == "image" else ""
+        return f"{counts}-seed{self.corpus_seed}{'-strict' if self.strict else ''}{image}"
 
     @property
     def name(self) -> str:
@@ -76,21 +82,34 @@ class GeneralistSpec:
         total = sum(self.corpus_episodes)
         corpus = f"{len(self.tasks)}tasks-e{total}-c{self.corpus_seed}"
         strict = "-strict" if self.strict else ""
-        return f"generalist-{self.preset}-{corpus}{strict}-seed{self.seed}{steps}"
+        image = "-image" if self.obs_mode == "image" else ""
+        return f"generalist-{self.preset}-{corpus}{strict}{image}-seed{self.seed}{steps}"
 
 
-def base_generalist(base: str) -> GeneralistSpec:
+IMAGE_GENERALIST = dict(corpus_episodes=(300, 200, 200, 100), steps=6000)
+"""The image-mode generalist's corpus and training budget, sized for 2 CPU cores: rendering both
+84 px cameras at every recorded step makes a pair ~40 KB (the state corpus's 248k pairs would be
+10 GB) and a CNN step ~10x a state step, so a quarter of the episodes and a fifth of the steps
+(about 70k pairs, ~3 GB; see docs/results/prior.md for the measured cost)."""
+
+
+def base_generalist(base: str, obs_mode: str = "state") -> GeneralistSpec:
     """The generalist a ``PretrainSpec.base`` warms up: ``generalist`` -> ``GeneralistSpec()``,
-    ``generalist_strict`` -> ``GeneralistSpec(strict=True)``."""
+    ``generalist_strict`` -> ``GeneralistSpec(strict=True)``; in image mode the image generalist
+    (:data:`IMAGE_GENERALIST`; the strict corpus is state-mode only)."""
     if base not in ("generalist", "generalist_strict"):
         raise ValueError(f"base {base!r} is not a generalist base")
+    if obs_mode == "image":
+        if base == "generalist_strict":
+            raise ValueError("the strict generalist is state-mode only; use base='generalist' in image mode")
+        return GeneralistSpec(obs_mode="image", **IMAGE_GENERALIST)  # type: ignore[arg-type]
     return GeneralistSpec(strict=base == "generalist_strict")
 
 
 def warmup_name(spec: Any, generalist: GeneralistSpec | None = None) -> str:
     """The checkpoint name of ``spec`` (a ``PretrainSpec``) warmed up from ``generalist``
     (default: ``GeneralistSpec()``): ``<task><demo style>-warmup-<generalist name>-n<N>-seed<s>``."""
-    generalist = generalist or base_generalist(spec.base)
+    generalist = generalist or base_generalist(spec.base, spec.obs_mode)
     steps = "" if spec.steps is None else f"-s{spec.steps}"
     recipe = f"{spec.task}{spec.demo_style}{spec.mode_suffix}"
     return f"{recipe}-warmup-{generalist.name}-n{spec.n_demos}-seed{spec.seed}{steps}"
@@ -106,22 +125,28 @@ def generalist_dir(runs_dir: Path, spec: GeneralistSpec) -> Path:
 
 def ensure_task_corpus(
     spec: GeneralistSpec, task: str, runs_dir: Path, *, progress: bool = True
-) -> tuple[np.ndarray, np.ndarray, dict[str, Any]]:
-    """``(states (N, D_k), chunks (N, H, 7), meta)`` of one task's corpus, generated once and
-    cached (``<task>.npz`` + ``<task>.json`` with the placements, attempts and wall time)."""
+) -> tuple[np.ndarray, np.ndarray, dict[str, Any], dict[str, np.ndarray]]:
+    """``(states (N, D_k), chunks (N, H, 7), meta, images)`` of one task's corpus, generated once
+    and cached (``<task>.npz`` + ``<task>.json`` with the placements, attempts and wall time).
+    ``images``: ``{camera: (N, S, S, 3) uint8}`` aligned with the states in image mode, else ``{}``."""
     from unisteer.envs.corpus import CorpusConfig, generate_task_corpus
-    from unisteer.envs.demos import chunk_dataset
+    from unisteer.envs.demos import IMAGE_KEYS, chunk_dataset
 
     root = corpus_dir(runs_dir, spec)
     data, meta_path = root / f"{task}.npz", root / f"{task}.json"
+    cams = IMAGE_KEYS if spec.obs_mode == "image" else ()
     if data.exists() and meta_path.exists():
         with np.load(data) as f:
-            return f["states"], f["chunks"], json.loads(meta_path.read_text())
+            return f["states"], f["chunks"], json.loads(meta_path.read_text()), {k: f[k] for k in cams}
     k = spec.tasks.index(task)
-    cfg = CorpusConfig(episodes_per_task=spec.corpus_episodes[k], seed=spec.corpus_seed, strict=spec.strict)
+    cfg = CorpusConfig(
+        episodes_per_task=spec.corpus_episodes[k], seed=spec.corpus_seed, strict=spec.strict,
+        obs_mode=spec.obs_mode,
+    )  # fmt: skip
     corpus = generate_task_corpus(task, cfg, task_index=k, progress=progress)
     horizon = presets.get(spec.preset, state_dim=1).horizon
     states, chunks = chunk_dataset(corpus.episodes, horizon=horizon)
+    images = {c: np.concatenate([ep.images[c] for ep in corpus.episodes if len(ep)]) for c in cams}
     meta = {
         "task": task,
         "config": asdict(cfg),
@@ -135,17 +160,24 @@ def ensure_task_corpus(
     }
     root.mkdir(parents=True, exist_ok=True)
     tmp = root / f".{task}.tmp.npz"
-    np.savez(tmp, states=states, chunks=chunks)
+    np.savez(tmp, states=states, chunks=chunks, **images)
     tmp.replace(data)
     meta_path.write_text(json.dumps(meta, indent=1))
-    return states, chunks, meta
+    return states, chunks, meta, images
 
 
 def generalist_config(spec: GeneralistSpec, state_dims: tuple[int, ...]):
-    """The unbound generalist's policy config for tasks of widths ``state_dims``."""
+    """The unbound generalist's policy config for tasks of widths ``state_dims`` (image mode:
+    both cameras at 84 px through the preset's CNN, the states proprio only)."""
+    extra: dict[str, Any] = {}
+    if spec.obs_mode == "image":
+        from unisteer.envs.demos import IMAGE_KEYS
+
+        extra = dict(use_images=True, camera_names=IMAGE_KEYS, image_size=84)
     return presets.get(
-        spec.preset, state_dim=max(state_dims), task_names=spec.tasks, task_state_dims=tuple(state_dims)
-    )
+        spec.preset, state_dim=max(state_dims), task_names=spec.tasks, task_state_dims=tuple(state_dims),
+        **extra,
+    )  # fmt: skip
 
 
 def pretrain_generalist(
@@ -155,24 +187,38 @@ def pretrain_generalist(
     out = generalist_dir(runs_dir, spec)
     if not force and (out / "pretrain.json").exists():
         return out
+    from unisteer.envs import PROPRIO_DIM
+
     parts = [ensure_task_corpus(spec, task, runs_dir, progress=progress) for task in spec.tasks]
-    dims = tuple(int(s.shape[1]) for s, _, _ in parts)
+    metas = [p[2] for p in parts]
+    if spec.obs_mode == "image":  # the robot observes proprio + cameras, not the object poses
+        parts = [(s[:, :PROPRIO_DIM], c, m, im) for s, c, m, im in parts]
+    dims = tuple(int(p[0].shape[1]) for p in parts)
     width = max(dims)
-    states = np.concatenate([np.pad(s, ((0, 0), (0, width - s.shape[1]))) for s, _, _ in parts])
-    chunks = np.concatenate([c for _, c, _ in parts])
-    task_ids = np.concatenate([np.full(len(s), k, np.int64) for k, (s, _, _) in enumerate(parts)])
+    states = np.concatenate([np.pad(p[0], ((0, 0), (0, width - p[0].shape[1]))) for p in parts])
+    chunks = np.concatenate([p[1] for p in parts])
+    task_ids = np.concatenate([np.full(len(p[0]), k, np.int64) for k, p in enumerate(parts)])
+    images = {cam: np.concatenate([p[3][cam] for p in parts]) for cam in parts[0][3]} or None
+    del parts
     policy = FlowMatchingPolicy(generalist_config(spec, dims), seed=spec.seed)
     result = train_policy(
-        policy, states, chunks, task_ids=task_ids, steps=spec.steps, seed=spec.seed, log_dir=out,
+        policy,
+        states,
+        chunks,
+        images=images,
+        task_ids=task_ids,
+        steps=spec.steps,
+        seed=spec.seed,
+        log_dir=out,
         progress=progress,
     )
     policy.save(out)
     meta = {
         "spec": asdict(spec),
         "corpus": str(corpus_dir(runs_dir, spec)),
-        "corpus_seconds": {m["task"]: m["seconds"] for _, _, m in parts},
-        "corpus_pairs": {m["task"]: m["pairs"] for _, _, m in parts},
-        "corpus_success_rate": {m["task"]: m["success_rate"] for _, _, m in parts},
+        "corpus_seconds": {m["task"]: m["seconds"] for m in metas},
+        "corpus_pairs": {m["task"]: m["pairs"] for m in metas},
+        "corpus_success_rate": {m["task"]: m["success_rate"] for m in metas},
         "pairs": int(states.shape[0]),
         "num_params": result.num_params,
         "initial_loss": result.initial_loss,
@@ -201,9 +247,11 @@ def warm_up(
     """
     from unisteer.adapt.pretrain import ensure_demos, training_pairs
 
-    if spec.obs_mode != "state":
-        raise ValueError("the generalist base is state-mode only for now (obs_mode='state')")
-    generalist = generalist or base_generalist(spec.base)
+    generalist = generalist or base_generalist(spec.base, spec.obs_mode)
+    if generalist.obs_mode != spec.obs_mode:
+        raise ValueError(
+            f"a {generalist.obs_mode}-mode generalist cannot be warmed up in {spec.obs_mode} mode"
+        )
     if spec.task not in generalist.tasks:
         raise ValueError(f"the generalist was not pretrained on {spec.task!r} (tasks {generalist.tasks})")
     out = Path(runs_dir) / "policies" / warmup_name(spec, generalist)
@@ -213,12 +261,20 @@ def warm_up(
     base = FlowMatchingPolicy.load(gdir)
     policy = base.bind(spec.task)
     episodes = ensure_demos(spec, runs_dir, progress=progress)
-    states, chunks, _ = training_pairs(spec, episodes, policy.config.horizon)
+    states, chunks, images = training_pairs(spec, episodes, policy.config.horizon)
     steps = WARMUP_STEPS if spec.steps is None else spec.steps
     start = time.perf_counter()
     result = train_policy(
-        policy, states, chunks, steps=steps, lr=WARMUP_LR, seed=spec.seed, log_dir=out,
-        progress=progress, fit_normalizers=False,
+        policy,
+        states,
+        chunks,
+        images=images,
+        steps=steps,
+        lr=WARMUP_LR,
+        seed=spec.seed,
+        log_dir=out,
+        progress=progress,
+        fit_normalizers=False,
     )
     policy.save(out)
     meta = {

@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from unisteer.envs.demos import Episode
+from unisteer.envs.demos import IMAGE_KEYS, Episode
 from unisteer.envs.layouts import Placement, Region, is_angle
 from unisteer.envs.shift import ShiftSpec
 
@@ -207,6 +207,9 @@ class CorpusConfig:
         strict: hold out the OOD bands of every OOD-defining parameter (:func:`held_out`) and
             draw the variants away from the deployment shift (:func:`variant_ranges`).
         max_attempts_factor: give up after ``factor * episodes_per_task`` attempts on a task.
+        obs_mode: ``state`` (the state vectors only) or ``image`` (also both cameras, one
+            ``(S, S, 3)`` uint8 frame each per recorded step, at the demonstration camera pose).
+        image_size: S, in image mode.
     """
 
     episodes_per_task: int = 200
@@ -216,8 +219,12 @@ class CorpusConfig:
     variants: bool = True
     strict: bool = False
     max_attempts_factor: int = 4
+    obs_mode: str = "state"
+    image_size: int = 84
 
     def __post_init__(self) -> None:
+        if self.obs_mode not in ("state", "image"):
+            raise ValueError(f"obs_mode must be 'state' or 'image', got {self.obs_mode!r}")
         if self.episodes_per_task < 1 or self.max_attempts_factor < 1:
             raise ValueError("need episodes_per_task >= 1 and max_attempts_factor >= 1")
         if not 0.0 <= self.perturb_prob <= 1.0:
@@ -270,8 +277,8 @@ def _perturb(env: Any, rng: np.random.Generator, steps: int) -> bool:
 def rollout_corpus_episode(task: str, rng: np.random.Generator, cfg: CorpusConfig) -> Episode:
     """One corpus episode of ``task`` drawn with ``rng`` (placement, variant, style, perturbation).
 
-    The returned episode holds only the expert's steps (states before each action, actions);
-    ``meta`` records the placement, the variant, the style, the perturbation length and success.
+    The returned episode holds only the expert's steps (states before each action, actions; in
+    image mode also both cameras' frames before each action); ``meta`` records the placement, the variant, the style, the perturbation length and success.
     """
     from unisteer.envs.experts import make_expert
     from unisteer.envs.registry import task_class
@@ -281,7 +288,7 @@ def rollout_corpus_episode(task: str, rng: np.random.Generator, cfg: CorpusConfi
     variant = _variant(rng, variant_ranges(cls, away=cfg.strict)) if cfg.variants else ShiftSpec()
     style = _style(rng)
     config = dataclasses.replace(cls.default_config(), shift=variant, shift_scale=1.0)
-    env = cls(config, obs_mode="state", shift=True)
+    env = cls(config, obs_mode=cfg.obs_mode, shift=True, image_size=cfg.image_size)
     try:
         env.reset(seed=int(rng.integers(2**31)), options={"placement": placement})
         n_perturb = 0
@@ -292,9 +299,14 @@ def rollout_corpus_episode(task: str, rng: np.random.Generator, cfg: CorpusConfi
         expert = make_expert(task, seed=int(rng.integers(2**31)), **style)
         expert.reset(env)
         states, actions, rewards = [], [], []
+        frames: dict[str, list[np.ndarray]] = {k: [] for k in IMAGE_KEYS} if cfg.obs_mode == "image" else {}
         terminated = False
         while True:
             states.append(env.state_vector())
+            if frames:
+                obs = env.get_obs()
+                for k in frames:
+                    frames[k].append(obs[k])
             action = expert.act(env)
             _, reward, terminated, truncated, _ = env.step(action)
             actions.append(action)
@@ -314,6 +326,7 @@ def rollout_corpus_episode(task: str, rng: np.random.Generator, cfg: CorpusConfi
         states=np.stack(states).astype(np.float32),
         actions=np.stack(actions).astype(np.float32),
         rewards=np.asarray(rewards, np.float32),
+        images={k: np.stack(v) for k, v in frames.items()},
         meta=meta,
     )
 
