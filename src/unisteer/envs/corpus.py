@@ -278,7 +278,8 @@ def rollout_corpus_episode(task: str, rng: np.random.Generator, cfg: CorpusConfi
     """One corpus episode of ``task`` drawn with ``rng`` (placement, variant, style, perturbation).
 
     The returned episode holds only the expert's steps (states before each action, actions; in
-    image mode also both cameras' frames before each action); ``meta`` records the placement, the variant, the style, the perturbation length and success.
+    image mode also both cameras' frames before each action); ``meta`` records the placement, the
+    variant, the style, the perturbation length and success.
     """
     from unisteer.envs.experts import make_expert
     from unisteer.envs.registry import task_class
