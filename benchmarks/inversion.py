@@ -1,15 +1,382 @@
-"""Inversion benchmark (the paper's Table 3 on our policy). Same as ``unisteer bench inversion``.
+"""The inversion benchmark (the paper's Table 3 on our policy): ``unisteer bench inversion``.
 
-    python benchmarks/inversion.py [--quick] --json docs/results/inversion.json --md docs/results/inversion.md
+For each solver and M in {4, 8, 16, 32} it measures time per sample, velocity evaluations (NFE),
+mean / median / P90 reconstruction MSE, noise RMS, the fraction of noise entries beyond 2.5 and the
+fraction converged, on two kinds of targets for the same trained policy:
+
+* ``in_range``: chunks decoded from ``z ~ N(0, I)`` (the policy could produce them);
+* ``correction``: another state's chunk paired with this state (a correction the policy would not
+  produce here), the regime of human takeovers.
+
+and at batch sizes 1 and 256. A third section runs plain and accelerated iteration on a stiffened
+field (the trained velocity scaled until ``|dt| L`` approaches 1) to check the safeguard: the
+accelerated solver must never return a worse answer labelled converged.
+
+All MSEs are in the decoder's (normalised) action units.
 """
 
-import argparse
-import sys
+from __future__ import annotations
 
-from unisteer.flow.commands import add_inversion_args, run_inversion
+import json
+import platform
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
-if __name__ == "__main__":
-    fmt = argparse.RawDescriptionHelpFormatter
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=fmt)
-    add_inversion_args(parser)
-    sys.exit(run_inversion(parser.parse_args()))
+import numpy as np
+import torch
+
+from unisteer.flow.decoder import FlowDecoder
+from unisteer.flow.inversion import InversionResult, invert
+
+SOLVERS: dict[str, dict[str, Any]] = {
+    "fixed_point": {"method": "fixed_point"},  # the paper's iteration
+    "anderson": {"method": "anderson"},  # accelerated, exactly M evaluations per step
+    "anderson_tol": {"method": "anderson", "tol": 1e-6},  # accelerated, M is a cap (early stop)
+    "optimize": {"method": "optimize"},  # Adam on z through the decoder, M Adam steps
+}
+ITERS = (4, 8, 16, 32)
+ROUNDOFF = 1e-12
+"""MSE (normalised units) below which float32 decodes differ only by round-off."""
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """Sizes of one benchmark run (``quick`` for ``make demo`` and CI, ``full`` for the record)."""
+
+    batch: int = 256
+    single_samples: int = 16  # samples inverted one at a time for the batch-1 timings
+    train_steps: int = 3000
+    train_pairs: int = 8192
+    state_dim: int = 32
+    stiff_scales: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0)
+    # Policy presets to benchmark: velocity cost sets how much solver bookkeeping matters.
+    presets: tuple[str, ...] = ("cpu", "default")
+    repeats: int = 3  # timings keep the fastest of this many identical solves
+    seed: int = 0
+
+
+QUICK = BenchConfig(
+    batch=64,
+    single_samples=4,
+    train_steps=600,
+    train_pairs=4096,
+    stiff_scales=(1.0, 3.0),
+    presets=("cpu",),
+    repeats=1,
+)
+FULL = BenchConfig()
+
+
+def trained_policy(cfg: BenchConfig, cache_dir: Path | None, preset: str = "cpu", *, progress: bool = True):
+    """A :class:`FlowMatchingPolicy` of ``preset`` fitted on synthetic chunks (cached on disk)."""
+    from unisteer.policies import FlowMatchingPolicy, presets, train_policy
+    from unisteer.policies.synthetic import make_synthetic_chunks
+
+    path = None
+    if cache_dir is not None:
+        name = f"synthetic_{preset}_d{cfg.state_dim}_n{cfg.train_pairs}_s{cfg.train_steps}_seed{cfg.seed}"
+        path = Path(cache_dir) / name
+        if (path / "config.json").exists():
+            try:
+                return FlowMatchingPolicy.load(path)
+            except ValueError as err:  # written by an older version of the policy: retrain
+                print(f"note: retraining the cached benchmark policy ({err})")
+    data = make_synthetic_chunks(cfg.train_pairs, state_dim=cfg.state_dim, seed=cfg.seed)
+    policy = FlowMatchingPolicy(presets.get(preset, state_dim=cfg.state_dim), seed=cfg.seed)
+    train_policy(policy, data.states, data.actions, steps=cfg.train_steps, seed=cfg.seed, progress=progress)
+    if path is not None:
+        policy.save(path)
+    return policy
+
+
+def _targets(policy, cfg: BenchConfig) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
+    """``{regime: (cond (B, C), actions (B, H, A) normalised)}`` for held-out states."""
+    from unisteer.policies.synthetic import make_synthetic_chunks
+
+    data = make_synthetic_chunks(cfg.batch, state_dim=cfg.state_dim, seed=cfg.seed + 1000)
+    dec = policy.decoder()
+    g = torch.Generator().manual_seed(cfg.seed + 1)
+    cond = dec.encode({"state": torch.as_tensor(data.states)})
+    z = torch.randn((cfg.batch, policy.config.horizon, policy.config.action_dim), generator=g)
+    in_range = dec.decode(z, cond)
+    other = torch.roll(torch.as_tensor(data.actions), shifts=1, dims=0)  # another state's chunk
+    correction = policy.normalize_actions(other)
+    return {"in_range": (cond, in_range), "correction": (cond, correction)}
+
+
+def _row(res: InversionResult, seconds_per_sample: float, **keys: Any) -> dict[str, Any]:
+    mse = res.recon_mse.double()
+    return {
+        **keys,
+        "nfe_per_sample": float(res.nfe.double().mean()),
+        "seconds_per_sample": seconds_per_sample,
+        "mse_mean": float(mse.mean()),
+        "mse_median": float(mse.median()),
+        "mse_p90": float(torch.quantile(mse, 0.9)),
+        "noise_rms": float(res.noise_rms.double().mean()),
+        "frac_beyond_2.5": float(res.fraction_beyond(2.5).mean()),
+        "converged": float(res.converged.double().mean()),
+    }
+
+
+def _timed(dec: FlowDecoder, actions, cond, iters: int, kw: dict[str, Any], repeats: int) -> InversionResult:
+    """Solve ``repeats`` times (deterministic) and keep the fastest wall time: on a shared machine
+    the minimum is the least disturbed measurement."""
+    best = None
+    for _ in range(repeats):
+        res = invert(dec, actions, cond, iters=iters, **kw)
+        if best is None or res.seconds < best.seconds:
+            best = res
+    return best
+
+
+def _run_solver(
+    dec: FlowDecoder, cond, actions, solver: str, iters: int, batch1: int, repeats: int
+) -> list[dict]:
+    kw = SOLVERS[solver]
+    rows = []
+    res = _timed(dec, actions, cond, iters, kw, repeats)
+    rows.append(_row(res, res.seconds / actions.shape[0], method=solver, M=iters, batch=actions.shape[0]))
+    singles = [_timed(dec, actions[i : i + 1], cond[i : i + 1], iters, kw, repeats) for i in range(batch1)]
+    secs = [r.seconds for r in singles]
+    merged = InversionResult(
+        noise=torch.cat([r.noise for r in singles]),
+        recon_mse=torch.cat([r.recon_mse for r in singles]),
+        nfe=torch.cat([r.nfe for r in singles]),
+        converged=torch.cat([r.converged for r in singles]),
+        seconds=sum(secs),
+        step_residuals=torch.cat([r.step_residuals for r in singles]),
+        step_contraction=torch.cat([r.step_contraction for r in singles]),
+        method=kw["method"],
+        iters=iters,
+        tol=kw.get("tol"),
+    )
+    rows.append(_row(merged, float(np.mean(secs)), method=solver, M=iters, batch=1))
+    return rows
+
+
+def _stiff_section(policy, cond, actions, scales, iters=(8, 16)) -> list[dict]:
+    """Plain vs accelerated iteration on ``s * v``: count wrong answers labelled converged."""
+    rows = []
+    for s in scales:
+        K = policy.config.num_steps
+        dec = FlowDecoder(lambda x, t, c, s=s: s * policy.velocity(x, t, c), num_steps=K)
+        with torch.no_grad():
+            # In-range targets for the stiffened field itself, so an exact inverse exists.
+            g = torch.Generator().manual_seed(7)
+            z = torch.randn(actions.shape, generator=g)
+            a = dec.decode(z, cond)
+        for M in iters:
+            fp = invert(dec, a, cond, method="fixed_point", iters=M)
+            aa = invert(dec, a, cond, method="anderson", iters=M)
+            worse = aa.converged & (aa.recon_mse > fp.recon_mse) & (aa.recon_mse > 1e-8)
+            rows.append(
+                {
+                    "scale": s,
+                    "M": M,
+                    "max_observed_contraction": float(fp.step_contraction.nan_to_num(0).max()),
+                    "fp_converged": float(fp.converged.double().mean()),
+                    "aa_converged": float(aa.converged.double().mean()),
+                    "fp_mse_median": float(fp.recon_mse.double().median()),
+                    "aa_mse_median": float(aa.recon_mse.double().median()),
+                    "aa_worse_but_labelled_converged": int(worse.sum()),
+                    "aa_converged_with_mse_above_1e-6": int((aa.converged & (aa.recon_mse > 1e-6)).sum()),
+                }
+            )
+    return rows
+
+
+def _targets_check(rows: list[dict]) -> dict[str, Any]:
+    """The issue's targets, evaluated on the measured rows (reported, never asserted)."""
+
+    def get(method, M, regime="in_range", batch=256):
+        for r in rows:
+            if (r["method"], r["M"], r["regime"], r["batch"]) == (method, M, regime, batch):
+                return r
+        return None
+
+    big = max(r["batch"] for r in rows)
+    fp16 = get("fixed_point", 16, batch=big)
+    out: dict[str, Any] = {"fixed_point_M16_in_range_median_mse": fp16["mse_median"]}
+    out["fixed_point_M16_median_le_1e-4"] = fp16["mse_median"] <= 1e-4
+    lower = {}
+    for regime in ("in_range", "correction"):
+        for M in ITERS:
+            fp, aa = get("fixed_point", M, regime, big), get("anderson", M, regime, big)
+            lower[f"{regime}_M{M}"] = {s: aa[s] < fp[s] for s in ("mse_median", "mse_mean", "mse_p90")}
+    out["anderson_lower_median_error_at_equal_nfe"] = lower
+    # For each accelerated variant and statistic: the smallest M whose error reaches fixed point
+    # M=16's, and the NFE and wall-time ratios against it (batch 256 and batch 1).
+    # Errors below ROUNDOFF are float32 round-off (eps^2 ~ 1.4e-14, accumulated over K steps):
+    # there "reaching" fixed point's error is decided by rounding, not by the solver.
+    reach: dict[str, Any] = {}
+    for solver in ("anderson", "anderson_tol"):
+        for stat in ("mse_median", "mse_mean", "mse_p90"):
+            level = max(fp16[stat], ROUNDOFF)
+            hit = [M for M in ITERS if get(solver, M, batch=big)[stat] <= level]
+            if not hit:
+                reach[f"{solver}/{stat}"] = None
+                continue
+            aa, aa1 = get(solver, hit[0], batch=big), get(solver, hit[0], batch=1)
+            fp1 = get("fixed_point", 16, batch=1)
+            reach[f"{solver}/{stat}"] = {
+                "M": hit[0],
+                "level": level,
+                "nfe_ratio": aa["nfe_per_sample"] / fp16["nfe_per_sample"],
+                "time_ratio_batch_big": aa["seconds_per_sample"] / fp16["seconds_per_sample"],
+                "time_ratio_batch_1": aa1["seconds_per_sample"] / fp1["seconds_per_sample"],
+            }
+    out["reach_fixed_point_M16_in_range"] = reach
+    eight = [
+        r
+        for r in rows
+        if r["method"] == "anderson"
+        and r["regime"] == "in_range"
+        and r["batch"] == big
+        and r["nfe_per_sample"] <= 8 * 10 + 1e-9
+    ]
+    out["anderson_best_in_range_median_at_le_8_per_step"] = (
+        min(r["mse_median"] for r in eight) if eight else None
+    )
+    return out
+
+
+def run(cfg: BenchConfig, *, cache_dir: Path | None = None, progress: bool = True) -> dict[str, Any]:
+    """Run the whole benchmark; returns a JSON-serialisable dict (rows, stiff rows, targets)."""
+    from tqdm.auto import tqdm
+
+    torch.manual_seed(cfg.seed)
+    t0 = time.perf_counter()
+    rows: list[dict] = []
+    stiff: list[dict] = []
+    policies: dict[str, Any] = {}
+    targets_by_policy: dict[str, Any] = {}
+    for preset in cfg.presets:
+        policy = trained_policy(cfg, cache_dir, preset, progress=progress)
+        dec = policy.decoder()
+        policies[preset] = {
+            "velocity_hidden": list(policy.config.velocity_hidden),
+            "parameters": sum(p.numel() for p in policy.parameters()),
+            "num_steps": policy.config.num_steps,
+            "horizon": policy.config.horizon,
+            "action_dim": policy.config.action_dim,
+            "data": "synthetic chunks",
+        }
+        targets = _targets(policy, cfg)
+        plan = [(regime, solver, M) for regime in targets for solver in SOLVERS for M in ITERS]
+        mine = []
+        for regime, solver, M in tqdm(plan, desc=f"inversion bench ({preset})", disable=not progress):
+            cond, actions = targets[regime]
+            for row in _run_solver(dec, cond, actions, solver, M, cfg.single_samples, cfg.repeats):
+                mine.append({"policy": preset, "regime": regime, **row})
+        rows += mine
+        stiff_rows = _stiff_section(policy, *targets["in_range"], cfg.stiff_scales)
+        stiff += [{"policy": preset, **r} for r in stiff_rows]
+        targets_by_policy[preset] = _targets_check(mine)
+    return {
+        "benchmark": "inversion",
+        "config": cfg.__dict__,
+        "policies": policies,
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor() or platform.machine(),
+            "torch": torch.__version__,
+            "threads": torch.get_num_threads(),
+        },
+        "rows": rows,
+        "stiff": stiff,
+        "targets": targets_by_policy,
+        "wall_seconds": time.perf_counter() - t0,
+    }
+
+
+def md_table(headers: list[str], rows: list[list[Any]]) -> str:
+    """A Markdown table from string-able cells."""
+    out = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    out += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(out)
+
+
+def to_markdown(result: dict[str, Any]) -> str:
+    """The benchmark as Markdown tables."""
+    main = md_table(
+        [
+            "policy",
+            "regime",
+            "solver",
+            "M",
+            "batch",
+            "NFE/sample",
+            "ms/sample",
+            "mean MSE",
+            "median MSE",
+            "P90 MSE",
+            "noise RMS",
+            "frac abs(z)>2.5",
+            "converged",
+        ],
+        [
+            [
+                r["policy"],
+                r["regime"],
+                r["method"],
+                r["M"],
+                r["batch"],
+                f"{r['nfe_per_sample']:.0f}",
+                f"{1e3 * r['seconds_per_sample']:.3f}",
+                f"{r['mse_mean']:.2e}",
+                f"{r['mse_median']:.2e}",
+                f"{r['mse_p90']:.2e}",
+                f"{r['noise_rms']:.2f}",
+                f"{r['frac_beyond_2.5']:.3f}",
+                f"{r['converged']:.2f}",
+            ]
+            for r in result["rows"]
+        ],
+    )
+    stiff = md_table(
+        [
+            "policy",
+            "s",
+            "M",
+            "max contraction",
+            "FP converged",
+            "AA converged",
+            "FP median MSE",
+            "AA median MSE",
+            "AA worse & labelled converged",
+            "AA converged with MSE > 1e-6",
+        ],
+        [
+            [
+                r["policy"],
+                f"{r['scale']:g}",
+                r["M"],
+                f"{r['max_observed_contraction']:.2f}",
+                f"{r['fp_converged']:.2f}",
+                f"{r['aa_converged']:.2f}",
+                f"{r['fp_mse_median']:.2e}",
+                f"{r['aa_mse_median']:.2e}",
+                r["aa_worse_but_labelled_converged"],
+                r["aa_converged_with_mse_above_1e-6"],
+            ]
+            for r in result["stiff"]
+        ],
+    )
+    return "\n".join(
+        [
+            main,
+            "",
+            "Stiffened field `s * v` (safeguard check; in-range targets of that field):",
+            "",
+            stiff,
+            "",
+            "Targets (per policy preset):",
+            "",
+            "```json",
+            json.dumps(result["targets"], indent=2),
+            "```",
+        ]
+    )
