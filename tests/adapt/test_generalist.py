@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -11,11 +12,20 @@ import torch
 from tqdm.auto import tqdm
 
 from unisteer.adapt import Adaptation, AdaptConfig
-from unisteer.adapt.generalist import GeneralistSpec, pretrain_generalist, warm_up, warmup_name
-from unisteer.adapt.pretrain import PretrainSpec, pretrain
+from unisteer.adapt.generalist import (
+    SHIPPED_FILES,
+    GeneralistSpec,
+    install_shipped,
+    pretrain_generalist,
+    shipped_generalist,
+    warm_up,
+    warmup_name,
+)
+from unisteer.adapt.pretrain import PretrainSpec
 from unisteer.adapt.run import RoundStats
 from unisteer.envs import make, task_class
 from unisteer.envs.corpus import held_out
+from unisteer.errors import UserError
 from unisteer.policies import FlowMatchingPolicy
 
 TINY = GeneralistSpec(corpus_episodes=(3, 3, 2, 2), preset="cpu", steps=60, corpus_seed=1)
@@ -71,8 +81,26 @@ def test_pretrain_dispatches_on_the_base_and_the_config_selects_it():
         AdaptConfig(base="pi0")
     with pytest.raises(ValueError, match="base must be one of"):
         PretrainSpec("pick_spoon", base="pi0")
-    with pytest.raises(ValueError, match="force=True"):
-        pretrain(spec, force=True)
+
+
+def test_the_default_generalist_ships_checked_and_installs(tmp_path):
+    shipped = shipped_generalist(GeneralistSpec())
+    assert shipped is not None and shipped_generalist(TINY) is None
+    out = pretrain_generalist(GeneralistSpec(), runs_dir=tmp_path, progress=False)  # no training: installs
+    assert out == tmp_path / "policies" / GeneralistSpec().name
+    policy = FlowMatchingPolicy.load(out)
+    assert policy.config.task_names == GeneralistSpec().tasks and policy.config.task is None
+    for name in SHIPPED_FILES:
+        assert (out / name).read_bytes() == (shipped / name).read_bytes()
+    # a damaged copy is refused by its digests, in one line, and nothing is installed
+    bad = tmp_path / "bad"
+    shutil.copytree(shipped, bad)
+    data = bytearray((bad / "model.safetensors").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (bad / "model.safetensors").write_bytes(bytes(data))
+    with pytest.raises(UserError, match="model.safetensors: the shipped generalist is damaged"):
+        install_shipped(bad, tmp_path / "policies" / "other")
+    assert not (tmp_path / "policies" / "other").exists()
 
 
 def test_one_corrected_episode_on_the_warmed_up_generalist(tmp_path, tiny):

@@ -16,14 +16,18 @@ warmed up on a task's 30 demonstrations (as the paper warms pi0 up) and frozen.
 
 from __future__ import annotations
 
+import hashlib
 import json
+import shutil
 import time
 from dataclasses import asdict, dataclass
+from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from unisteer.errors import UserError
 from unisteer.policies import FlowMatchingPolicy, presets, train_policy
 
 WARMUP_STEPS = 1000
@@ -180,13 +184,57 @@ def generalist_config(spec: GeneralistSpec, state_dims: tuple[int, ...]):
     )  # fmt: skip
 
 
+SHIPPED_FILES = ("config.json", "model.safetensors", "pretrain.json")
+"""What a shipped generalist holds (its ``SHA256SUMS`` lists each file's digest)."""
+
+
+def shipped_generalist(spec: GeneralistSpec) -> Path | None:
+    """The checkpoint of ``spec`` shipped with the package (``unisteer/adapt/assets/<name>/``), or
+    None. The package ships the default state-mode generalist (3.8 MB) so that nobody waits the
+    ~20 minutes of corpus and pretraining on 2 cores; ``pretrain_generalist(spec, force=True)``
+    (``unisteer pretrain --base generalist --force``) reproduces it from scratch."""
+    root = resources.files("unisteer.adapt").joinpath("assets").joinpath(spec.name)
+    path = Path(str(root))
+    return path if (path / "SHA256SUMS").is_file() else None
+
+
+def install_shipped(src: Path, out: Path) -> Path:
+    """Copy the shipped checkpoint ``src`` to ``out`` after checking every file against its
+    ``SHA256SUMS`` (a mismatch is a one-line :class:`~unisteer.errors.UserError`; nothing is
+    written); the copy lands under a temporary name and is renamed into place."""
+    sums = dict(line.split()[::-1] for line in (src / "SHA256SUMS").read_text().splitlines() if line.strip())
+    for name in SHIPPED_FILES:
+        digest = hashlib.sha256((src / name).read_bytes()).hexdigest() if (src / name).is_file() else None
+        if digest is None or digest != sums.get(name):
+            raise UserError(
+                f"{src / name}: the shipped generalist is damaged (sha256 mismatch); reinstall unisteer"
+            )
+    tmp = out.parent / f".{out.name}.installing"
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    for name in SHIPPED_FILES:
+        shutil.copyfile(src / name, tmp / name)
+    shutil.rmtree(out, ignore_errors=True)
+    tmp.replace(out)
+    return out
+
+
 def pretrain_generalist(
     spec: GeneralistSpec, *, runs_dir: Path = Path("runs"), force: bool = False, progress: bool = True
 ) -> Path:
-    """Fit (or reuse) the generalist of ``spec`` on its corpus; returns its checkpoint directory."""
+    """Fit (or reuse) the generalist of ``spec`` on its corpus; returns its checkpoint directory.
+
+    Reuses, in order: the checkpoint under ``runs_dir``, the one shipped with the package
+    (:func:`shipped_generalist`, checked against its digests); ``force`` skips both and retrains.
+    """
     out = generalist_dir(runs_dir, spec)
     if not force and (out / "pretrain.json").exists():
         return out
+    shipped = None if force else shipped_generalist(spec)
+    if shipped is not None:
+        if progress:
+            print(f"note: using the shipped generalist {spec.name} (retrain with --force)", flush=True)
+        return install_shipped(shipped, out)
     from unisteer.envs import PROPRIO_DIM
 
     parts = [ensure_task_corpus(spec, task, runs_dir, progress=progress) for task in spec.tasks]
@@ -235,6 +283,7 @@ def warm_up(
     *,
     runs_dir: Path = Path("runs"),
     generalist: GeneralistSpec | None = None,
+    force: bool = False,
     progress: bool = True,
 ) -> Path:
     """Warm the generalist up on the demonstrations of ``spec`` (a ``PretrainSpec`` with
@@ -243,7 +292,8 @@ def warm_up(
     ``spec.steps`` (default :data:`WARMUP_STEPS`) flow-matching steps at peak rate
     :data:`WARMUP_LR` on the task's ``spec.n_demos`` ID demonstrations, the generalist's state and
     action statistics kept (``fit_normalizers=False``). ``pretrain.json`` records the warm-up's
-    wall time and the generalist's.
+    wall time and the generalist's. ``force`` retrains the generalist (the shipped copy ignored) and
+    then the warm-up.
     """
     from unisteer.adapt.pretrain import ensure_demos, training_pairs
 
@@ -255,9 +305,9 @@ def warm_up(
     if spec.task not in generalist.tasks:
         raise ValueError(f"the generalist was not pretrained on {spec.task!r} (tasks {generalist.tasks})")
     out = Path(runs_dir) / "policies" / warmup_name(spec, generalist)
-    if (out / "pretrain.json").exists():
+    if not force and (out / "pretrain.json").exists():
         return out
-    gdir = pretrain_generalist(generalist, runs_dir=runs_dir, progress=progress)
+    gdir = pretrain_generalist(generalist, runs_dir=runs_dir, force=force, progress=progress)
     base = FlowMatchingPolicy.load(gdir)
     policy = base.bind(spec.task)
     episodes = ensure_demos(spec, runs_dir, progress=progress)

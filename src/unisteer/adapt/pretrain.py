@@ -153,9 +153,7 @@ def pretrain(
     if spec.base != "task":
         from unisteer.adapt.generalist import warm_up
 
-        if force:
-            raise ValueError("force=True retrains task policies only; delete the warm-up directory instead")
-        return warm_up(spec, runs_dir=runs_dir, progress=progress)
+        return warm_up(spec, runs_dir=runs_dir, force=force, progress=progress)
     out = checkpoint_dir(runs_dir, spec)
     if not force and (out / "pretrain.json").exists():
         try:
@@ -172,7 +170,13 @@ def pretrain(
     states, chunks, images = training_pairs(spec, episodes, horizon)
     policy = FlowMatchingPolicy(spec.policy_config(states.shape[1]), seed=spec.seed)
     result = train_policy(
-        policy, states, chunks, images=images, steps=spec.steps, seed=spec.seed, log_dir=out,
+        policy,
+        states,
+        chunks,
+        images=images,
+        steps=spec.steps,
+        seed=spec.seed,
+        log_dir=out,
         progress=progress,
     )
     policy.save(out)
