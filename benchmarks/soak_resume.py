@@ -109,6 +109,18 @@ def metrics_without_timing(run_dir: Path) -> list[dict[str, Any]]:
     return [{k: v for k, v in r.items() if "seconds" not in k} for r in rows if r.get("kind") != "resume"]
 
 
+def all_metrics(run_dir: Path) -> list[dict[str, Any]]:
+    """Every metric record of the run, timing fields included."""
+    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+
+
+def resume_rounds(run_dir: Path) -> list[int]:
+    """The checkpoint round each resume of the run continued from (``resume.jsonl``), in order."""
+    path = run_dir / "resume.jsonl"
+    events = [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+    return [e["round"] for e in events if e["event"] == "resume"]
+
+
 def resume_records(run_dir: Path) -> dict[str, int]:
     """Totals of the run's ``resume`` metric records: how many, and the torn records and bytes and
     the correction records they moved aside."""
@@ -135,6 +147,7 @@ def compare(straight: Path, killed: Path) -> dict[str, Any]:
         "metrics_identical": ma == mb,
         "resume_summary": summary,
         "resume_metric_records": resume_records(killed),
+        "resumed_from_rounds": resume_rounds(killed),
         "side_files": sorted(p.name for p in killed.iterdir() if ".aside-" in p.name or ".torn-" in p.name),
     }
 
@@ -142,8 +155,10 @@ def compare(straight: Path, killed: Path) -> dict[str, Any]:
 def soak(work: Path, runs: Path, *, kills: int, budget: int, method: str = "unisteer", seed: int = 0,
          min_delay: float = 1.0, max_delay: float | None = None, kill_seed: int = 0,
          sets: tuple[str, ...] = SMALL, timeout: float = 1800.0) -> dict[str, Any]:
-    """Straight run, then the killed run, then :func:`compare`. ``max_delay`` defaults to 1.5x the
-    straight run's wall time divided by its rounds, plus 6 s of start-up."""
+    """Straight run, then the killed run, then :func:`compare`. ``max_delay`` defaults to the
+    straight run's process overhead (start-up and finish: its wall time minus the run's own clock)
+    plus 1.5x its longest stretch between two checkpoints (the first includes the base policy's
+    evaluation), so that a piece can get past any checkpoint and the kills spread over the run."""
     work.mkdir(parents=True, exist_ok=True)
     log = work / "soak.log"
     straight, killed = work / "straight", work / "killed"
@@ -151,7 +166,10 @@ def soak(work: Path, runs: Path, *, kills: int, budget: int, method: str = "unis
                             log, timeout)
     rounds = json.loads((straight / "summary.json").read_text())["rounds"]
     if max_delay is None:
-        max_delay = 6.0 + 1.5 * straight_s / max(1, rounds)
+        walls = [r["wall_seconds"] for r in all_metrics(straight) if r["kind"] == "round"]
+        longest = max(b - a for a, b in zip([0.0, *walls], walls, strict=False))
+        overhead = max(0.0, straight_s - all_metrics(straight)[-1]["wall_seconds"])
+        max_delay = overhead + 1.5 * longest
     start = time.perf_counter()
     pieces = killed_run(adapt_command(killed, runs, budget=budget, method=method, seed=seed, sets=sets), log,
                         kills=kills, min_delay=min_delay, max_delay=max_delay, seed=kill_seed,
@@ -201,9 +219,12 @@ def to_markdown(res: dict[str, Any]) -> str:
         f"{res['metric_records_killed']} ({res['metric_records_differing']} differ) |",
         f"| wall seconds | {res['straight_seconds']:.0f} | {res['killed_seconds']:.0f} |",
         "",
+        f"The resumes continued from the checkpoints of {len(set(res['resumed_from_rounds']))} different "
+        f"rounds (0 to {max(res['resumed_from_rounds'], default=0)}, of {res['rounds']}).",
+        "",
         f"Resumes: {rs.get('resumes')} (a kill before the first checkpoint restarts the run); correction "
         f"records written after a checkpoint and set aside: {rs.get('set_aside')}, regenerated "
-        f"identically by the replayed round {rs.get('replay_matched')}, differing "
+        f"identically by a replayed round that reached its checkpoint {rs.get('replay_matched')}, differing "
         f"{rs.get('replay_mismatched')}; torn final records moved aside: {rm['torn_records']} "
         f"({rm['torn_bytes']} bytes; counted in the `resume` records of `metrics.jsonl`).",
         "",
