@@ -54,13 +54,13 @@ SPLITS = ("id", "ood", "overall")
 BASES = ("task", "generalist", "generalist_strict")
 
 
-def costs(base: str, policy_dir: Path, runs: Path) -> dict:
+def costs(base: str, policy_dir: Path, runs: Path, obs_mode: str = "state") -> dict:
     """Wall times (s) from the checkpoints: the task policy's training, or the generalist's corpus,
     pretraining and this task's warm-up."""
     meta = json.loads((policy_dir / "pretrain.json").read_text())
     if base == "task":
         return {"pretrain_seconds": meta["seconds"], "final_loss": meta["final_loss"]}
-    gspec = base_generalist(base)
+    gspec = base_generalist(base, obs_mode)
     g = json.loads((generalist_dir(runs, gspec) / "pretrain.json").read_text())
     return {
         "generalist": str(generalist_dir(runs, gspec)),
@@ -75,29 +75,37 @@ def costs(base: str, policy_dir: Path, runs: Path) -> dict:
     }
 
 
-def measure(task: str, base: str, bounds: list[float], runs: Path) -> dict:
-    spec = AdaptConfig(task=task, base=base).pretrain_spec()
+def measure(task: str, base: str, bounds: list[float], runs: Path, obs_mode: str = "state") -> dict:
+    spec = AdaptConfig(task=task, base=base, obs_mode=obs_mode).pretrain_spec()
     policy_dir = pretrain(spec, runs_dir=runs, progress=False)
     policy = FlowMatchingPolicy.load(policy_dir)
     steered = SteeredPolicy(policy)
     start = time.perf_counter()
     reports = {
-        mode: evaluate(task, flow_agent(steered, mode), progress=False, policy_name=f"base {mode}")
+        mode: evaluate(
+            task, flow_agent(steered, mode), obs_mode=obs_mode, progress=False, policy_name=f"base {mode}"
+        )
         for mode in ("mode", "sample")
     }
-    probe = correction_noise(task, policy, 2.0, report_bounds=bounds, progress=False)
-    rows = steering_ceiling(task, policy, bounds, progress=False)
+    probe = correction_noise(task, policy, 2.0, report_bounds=bounds, obs_mode=obs_mode, progress=False)
+    rows = steering_ceiling(task, policy, bounds, obs_mode=obs_mode, progress=False)
     return {
         "task": task,
         "base": base,
+        "obs_mode": obs_mode,
         "policy": str(policy_dir),
         "z0": {s: getattr(reports["mode"], s) for s in SPLITS},
         "sample": {s: getattr(reports["sample"], s) for s in SPLITS},
         "corrections": probe,
         "ceiling": rows,
-        "costs": costs(base, policy_dir, runs),
+        "costs": costs(base, policy_dir, runs, obs_mode),
         "seconds": time.perf_counter() - start,
     }
+
+
+def _label(r: dict) -> str:
+    """The base's name in the tables (``generalist image`` for the image-mode generalist)."""
+    return r["base"] + (" image" if r.get("obs_mode", "state") == "image" else "")
 
 
 def _pct(x: float | None) -> str:
@@ -124,7 +132,7 @@ def to_markdown(data: dict) -> str:
         for split in SPLITS:
             if r["z0"][split] is None:
                 continue
-            cells = [r["task"], r["base"], split, _pct(r["z0"][split]), _pct(r["sample"][split])]
+            cells = [r["task"], _label(r), split, _pct(r["z0"][split]), _pct(r["sample"][split])]
             cells += [_pct(row[split]) for row in r["ceiling"]]
             lines.append("| " + " | ".join(cells) + " |")
     lines += [
@@ -139,7 +147,7 @@ def to_markdown(data: dict) -> str:
     ]
     for r in data["results"]:
         c = r["corrections"]
-        cells = [r["task"], r["base"], str(c["chunks"])]
+        cells = [r["task"], _label(r), str(c["chunks"])]
         cells += [f"{c['noise_rms_median']:.2f}", f"{c['noise_rms_mean']:.2f}"]
         cells += [f"{100 * c['beyond_fraction'][f'{b:g}']:.1f} %" for b in bounds]
         cells += [f"{c['handled_mse_median']:.3g}", f"{c['handled_mse_mean']:.3g}"]
@@ -152,7 +160,7 @@ def to_markdown(data: dict) -> str:
             lines.append(f"- {r['task']} task base: pretraining {k['pretrain_seconds']:.0f} s")
         else:
             lines.append(
-                f"- {r['task']} generalist: warm-up {k['warmup_seconds']:.0f} s (the generalist, shared: "
+                f"- {r['task']} {_label(r)}: warm-up {k['warmup_seconds']:.0f} s (the generalist, shared: "
                 f"corpus {k['corpus_seconds'] / 60:.1f} min + training "
                 f"{k['generalist_train_seconds'] / 60:.1f} min)"
             )
@@ -180,8 +188,12 @@ def main() -> None:
     ap.add_argument("--json", type=Path, default=Path("prior_ceiling.json"))
     ap.add_argument("--md", type=Path, default=None)
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--obs-mode", choices=("state", "image"), default="state")
     ap.add_argument(
-        "--merge", nargs="+", type=Path, default=None,
+        "--merge",
+        nargs="+",
+        type=Path,
+        default=None,
         help="combine the results of these JSONs (runs measured in parallel) into --json / --md",
     )
     args = ap.parse_args()
@@ -197,7 +209,8 @@ def main() -> None:
         data["tasks"] = [t for t in TASKS_ORDER if any(r["task"] == t for r in data["results"])]
         data["generalist_base"] = GeneralistSpec().name
         data["generalist_strict_base"] = GeneralistSpec(strict=True).name
-        data["results"].sort(key=lambda r: (TASKS_ORDER.index(r["task"]), BASES.index(r["base"])))
+        data["generalist_image_base"] = base_generalist("generalist", "image").name
+        data["results"].sort(key=_order)
         args.json.write_text(json.dumps(data, indent=1))
         md = to_markdown(data)
         print(md)
@@ -210,6 +223,7 @@ def main() -> None:
         f"torch {torch.__version__}",
         "generalist_base": GeneralistSpec().name,
         "generalist_strict_base": GeneralistSpec(strict=True).name,
+        "generalist_image_base": base_generalist("generalist", "image").name,
         "tasks": args.tasks,
         "bounds": args.bounds,
         "results": [],
@@ -218,14 +232,14 @@ def main() -> None:
     if args.resume and args.json.exists():
         old = json.loads(args.json.read_text())
         data["results"], data["seconds"] = old["results"], old["seconds"]
-    done = {(r["task"], r["base"]) for r in data["results"]}
+    done = {(r["task"], r["base"], r.get("obs_mode", "state")) for r in data["results"]}
     for task in args.tasks:
         for base in args.bases:
-            if (task, base) in done:
+            if (task, base, args.obs_mode) in done:
                 continue
-            res = measure(task, base, args.bounds, args.runs)
+            res = measure(task, base, args.bounds, args.runs, args.obs_mode)
             data["results"].append(res)
-            data["results"].sort(key=lambda r: (TASKS_ORDER.index(r["task"]), BASES.index(r["base"])))
+            data["results"].sort(key=_order)
             data["seconds"] += res["seconds"]
             args.json.write_text(json.dumps(data, indent=1))
             ceil = " ".join(f"b{r['bound']:g}:{_pct(r['overall'])}" for r in res["ceiling"])
@@ -241,6 +255,11 @@ def main() -> None:
 
 
 TASKS_ORDER = list(TASKS)
+
+
+def _order(r: dict) -> tuple[int, int, bool]:
+    return TASKS_ORDER.index(r["task"]), BASES.index(r["base"]), r.get("obs_mode", "state") == "image"
+
 
 if __name__ == "__main__":
     main()

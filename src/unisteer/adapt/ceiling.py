@@ -97,6 +97,7 @@ def steering_ceiling(
     *,
     seed: int = 0,
     shift: bool = True,
+    obs_mode: str = "state",
     progress: bool = True,
     **agent_kwargs: Any,
 ) -> list[dict[str, Any]]:
@@ -114,7 +115,9 @@ def steering_ceiling(
     for bound in bounds:
         agent = OracleSteeringAgent(steered, task, bound, **agent_kwargs)
         name = "oracle noise, exact inverse" if bound is None else f"oracle noise, b={bound:g}"
-        report = evaluate(task, agent, seed=seed, shift=shift, progress=progress, policy_name=name)
+        report = evaluate(
+            task, agent, seed=seed, shift=shift, obs_mode=obs_mode, progress=progress, policy_name=name
+        )
         mse = np.asarray(agent.handled_mse, dtype=np.float64)
         rows.append(
             {
@@ -169,7 +172,11 @@ class CorrectionProbe:
         st = self.steered
         chunk = self.expert.plan_chunk(env, st.horizon)
         out = st.bounded_target(
-            chunk[None], st.encode(obs), self.bound, iters=self.iters, clip=self.clip,
+            chunk[None],
+            st.encode(obs),
+            self.bound,
+            iters=self.iters,
+            clip=self.clip,
             project_steps=self.project_steps,
         )
         res = out.inversion
@@ -190,9 +197,11 @@ def correction_noise(
     max_error: float = 0.05,
     seed: int = 0,
     shift: bool = True,
+    obs_mode: str = "state",
     progress: bool = True,
 ) -> dict[str, Any]:
-    """The 20-trial protocol driven by :class:`CorrectionProbe` (the expert's rollouts).
+    """The 20-trial protocol driven by :class:`CorrectionProbe` (the expert's rollouts), in
+    ``obs_mode`` (the policy's own: ``image`` conditions the inversions on the cameras).
 
     Returns ``chunks``, ``noise_rms_median`` / ``_mean``, ``beyond_fraction`` (``{b: fraction of
     all inverted entries with |z| > b}``), ``handled_mse_median`` / ``_mean`` at ``bound``, and
@@ -203,7 +212,9 @@ def correction_noise(
 
     torch.manual_seed(seed)
     probe = CorrectionProbe(SteeredPolicy(policy), task, bound, report_bounds=report_bounds)
-    report = evaluate(task, probe, seed=seed, shift=shift, progress=progress, policy_name="expert probe")
+    report = evaluate(
+        task, probe, seed=seed, shift=shift, obs_mode=obs_mode, progress=progress, policy_name="expert probe"
+    )
     rms, handled = np.asarray(probe.noise_rms), np.asarray(probe.handled_mse)
     return {
         "bound": bound,
