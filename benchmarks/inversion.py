@@ -1,4 +1,7 @@
-"""The inversion benchmark (the paper's Table 3 on our policy): ``unisteer bench inversion``.
+"""The inversion benchmark (the paper's Table 3 on a synthetic policy).
+
+    OMP_NUM_THREADS=1 python benchmarks/inversion.py [--quick] --json docs/results/inversion.json \
+        --md docs/results/inversion.md
 
 For each solver and M in {4, 8, 16, 32} it measures time per sample, velocity evaluations (NFE),
 mean / median / P90 reconstruction MSE, noise RMS, the fraction of noise entries beyond 2.5 and the
@@ -17,18 +20,22 @@ All MSEs are in the decoder's (normalised) action units.
 
 from __future__ import annotations
 
+import argparse
 import json
 import platform
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 import torch
 
-from unisteer.flow.decoder import FlowDecoder
-from unisteer.flow.inversion import InversionResult, invert
+from machine import cpu_model  # beside this script
+from unisteer.errors import positive_int, writable_file
+from unisteer.flow import FlowDecoder, InversionResult, invert, invert_batched
+from unisteer.policies import FlowMatchingPolicy, presets, train_policy
+from unisteer.policies.synthetic import make_synthetic_chunks
 
 SOLVERS: dict[str, dict[str, Any]] = {
     "fixed_point": {"method": "fixed_point"},  # the paper's iteration
@@ -71,9 +78,6 @@ FULL = BenchConfig()
 
 def trained_policy(cfg: BenchConfig, cache_dir: Path | None, preset: str = "cpu", *, progress: bool = True):
     """A :class:`FlowMatchingPolicy` of ``preset`` fitted on synthetic chunks (cached on disk)."""
-    from unisteer.policies import FlowMatchingPolicy, presets, train_policy
-    from unisteer.policies.synthetic import make_synthetic_chunks
-
     path = None
     if cache_dir is not None:
         name = f"synthetic_{preset}_d{cfg.state_dim}_n{cfg.train_pairs}_s{cfg.train_steps}_seed{cfg.seed}"
@@ -93,8 +97,6 @@ def trained_policy(cfg: BenchConfig, cache_dir: Path | None, preset: str = "cpu"
 
 def _targets(policy, cfg: BenchConfig) -> dict[str, tuple[torch.Tensor, torch.Tensor]]:
     """``{regime: (cond (B, C), actions (B, H, A) normalised)}`` for held-out states."""
-    from unisteer.policies.synthetic import make_synthetic_chunks
-
     data = make_synthetic_chunks(cfg.batch, state_dim=cfg.state_dim, seed=cfg.seed + 1000)
     dec = policy.decoder()
     g = torch.Generator().manual_seed(cfg.seed + 1)
@@ -106,55 +108,34 @@ def _targets(policy, cfg: BenchConfig) -> dict[str, tuple[torch.Tensor, torch.Te
     return {"in_range": (cond, in_range), "correction": (cond, correction)}
 
 
-def _row(res: InversionResult, seconds_per_sample: float, **keys: Any) -> dict[str, Any]:
-    mse = res.recon_mse.double()
-    return {
-        **keys,
-        "nfe_per_sample": float(res.nfe.double().mean()),
-        "seconds_per_sample": seconds_per_sample,
-        "mse_mean": float(mse.mean()),
-        "mse_median": float(mse.median()),
-        "mse_p90": float(torch.quantile(mse, 0.9)),
-        "noise_rms": float(res.noise_rms.double().mean()),
-        "frac_beyond_2.5": float(res.fraction_beyond(2.5).mean()),
-        "converged": float(res.converged.double().mean()),
-    }
+ROW_KEYS = {
+    "nfe_per_sample": "inversion/nfe_mean",
+    "seconds_per_sample": "inversion/seconds_per_sample",
+    "mse_mean": "inversion/recon_mse_mean",
+    "mse_median": "inversion/recon_mse_median",
+    "mse_p90": "inversion/recon_mse_p90",
+    "noise_rms": "inversion/noise_rms_mean",
+    "frac_beyond_2.5": "inversion/fraction_beyond_2.5",
+    "converged": "inversion/converged_fraction",
+}
+"""The benchmark's row keys, from :meth:`InversionResult.summary`."""
 
 
-def _timed(dec: FlowDecoder, actions, cond, iters: int, kw: dict[str, Any], repeats: int) -> InversionResult:
-    """Solve ``repeats`` times (deterministic) and keep the fastest wall time: on a shared machine
-    the minimum is the least disturbed measurement."""
-    best = None
-    for _ in range(repeats):
-        res = invert(dec, actions, cond, iters=iters, **kw)
-        if best is None or res.seconds < best.seconds:
-            best = res
-    return best
+def _row(res: InversionResult, **keys: Any) -> dict[str, Any]:
+    summary = res.summary()
+    return {**keys, **{k: summary[v] for k, v in ROW_KEYS.items()}}
 
 
 def _run_solver(
     dec: FlowDecoder, cond, actions, solver: str, iters: int, batch1: int, repeats: int
 ) -> list[dict]:
-    kw = SOLVERS[solver]
-    rows = []
-    res = _timed(dec, actions, cond, iters, kw, repeats)
-    rows.append(_row(res, res.seconds / actions.shape[0], method=solver, M=iters, batch=actions.shape[0]))
-    singles = [_timed(dec, actions[i : i + 1], cond[i : i + 1], iters, kw, repeats) for i in range(batch1)]
-    secs = [r.seconds for r in singles]
-    merged = InversionResult(
-        noise=torch.cat([r.noise for r in singles]),
-        recon_mse=torch.cat([r.recon_mse for r in singles]),
-        nfe=torch.cat([r.nfe for r in singles]),
-        converged=torch.cat([r.converged for r in singles]),
-        seconds=sum(secs),
-        step_residuals=torch.cat([r.step_residuals for r in singles]),
-        step_contraction=torch.cat([r.step_contraction for r in singles]),
-        method=kw["method"],
-        iters=iters,
-        tol=kw.get("tol"),
-    )
-    rows.append(_row(merged, float(np.mean(secs)), method=solver, M=iters, batch=1))
-    return rows
+    """The whole batch at once, then the first ``batch1`` samples one at a time."""
+    kw = {**SOLVERS[solver], "iters": iters}
+    big = invert_batched(dec, actions, cond, repeats=repeats, **kw)
+    idx = torch.arange(batch1)
+    single = invert_batched(dec, actions[idx], cond[idx], batch_size=1, repeats=repeats, **kw)
+    return [_row(big, method=solver, M=iters, batch=actions.shape[0]),
+            _row(single, method=solver, M=iters, batch=1)]
 
 
 def _stiff_section(policy, cond, actions, scales, iters=(8, 16)) -> list[dict]:
@@ -281,7 +262,7 @@ def run(cfg: BenchConfig, *, cache_dir: Path | None = None, progress: bool = Tru
         "policies": policies,
         "machine": {
             "platform": platform.platform(),
-            "processor": platform.processor() or platform.machine(),
+            "processor": cpu_model(),
             "torch": torch.__version__,
             "threads": torch.get_num_threads(),
         },
@@ -380,3 +361,38 @@ def to_markdown(result: dict[str, Any]) -> str:
             "```",
         ]
     )
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="small sizes (about a minute on 2 cores)")
+    p.add_argument("--json", dest="json_path", type=writable_file, default=None,
+                   help="write the figures as JSON here")
+    p.add_argument("--md", dest="md_path", type=writable_file, default=None,
+                   help="write the Markdown tables here")
+    p.add_argument("--cache", type=Path, default=Path("runs/cache"), help="trained-policy cache")
+    p.add_argument("--threads", type=positive_int, default=1, help="torch threads (default 1: one core)")
+    p.add_argument("--no-progress", action="store_true")
+    args = p.parse_args()
+    torch.set_num_threads(args.threads)
+    result = run(QUICK if args.quick else FULL, cache_dir=args.cache, progress=not args.no_progress)
+    result["command"] = "OMP_NUM_THREADS=1 python benchmarks/inversion.py" + " --quick" * args.quick
+    m = result["machine"]
+    header = (
+        f"Command: `{result['command']}` ({result['wall_seconds']:.0f} s). Machine: {m['platform']}, "
+        f"{m['processor']}, torch {m['torch']}, {m['threads']} thread(s); 2 cores, no GPU. Timings are the "
+        "fastest of repeated identical solves.\n"
+    )
+    md = header + "\n" + to_markdown(result)
+    print(md)
+    if args.json_path is not None:
+        args.json_path.parent.mkdir(parents=True, exist_ok=True)
+        args.json_path.write_text(json.dumps(result, indent=2))
+    if args.md_path is not None:
+        args.md_path.parent.mkdir(parents=True, exist_ok=True)
+        args.md_path.write_text(md + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

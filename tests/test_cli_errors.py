@@ -42,10 +42,6 @@ def _setup_nonempty(tmp):
     (tmp / "run" / "notes.txt").write_text("keep me")
 
 
-def _setup_file(tmp):
-    (tmp / "afile").write_text("x")
-
-
 def _setup_dir(tmp):
     (tmp / "adir").mkdir()
 
@@ -77,8 +73,6 @@ BAD = {
     "pretrain --n-demos 0": (["pretrain", "--task", "pick_spoon", "--n-demos", "0"], None),
     "pretrain --steps -1": (["pretrain", "--task", "pick_spoon", "--steps", "-1"], None),
     "ceiling --bounds -1": (["ceiling", "--task", "pick_spoon", "--bounds", "-1"], None),
-    "bench inversion --json <under a file>": (["bench", "inversion", "--json", "afile/x.json"], _setup_file),
-    "bench inversion --md <a directory>": (["bench", "inversion", "--md", "adir"], _setup_dir),
     "experiment paper --preset nosuch": (["experiment", "paper", "--preset", "nosuch"], None),
     "experiment paper --set nosuch=1": (["experiment", "paper", "--set", "nosuch=1"], None),
     "experiment paper --set human.x=1": (["experiment", "paper", "--set", "human.x=1"], None),
@@ -92,15 +86,13 @@ BAD = {
     "adapt --threads 0": (A + ["--threads", "0"], None),
     "pretrain --preset nosuch": (["pretrain", "--task", "pick_spoon", "--preset", "nosuch"], None),
     "ceiling --policy /nonexistent": (["ceiling", "--task", "pick_spoon", "--policy", "/nonexistent"], None),
-    "bench inversion --threads 0": (["bench", "inversion", "--threads", "0"], None),
-    "bench nosuch": (["bench", "nosuch"], None),
     "experiment nosuch": (["experiment", "nosuch"], None),
     "no command": ([], None),
 }
 
 
 JOBS = (("unisteer.adapt.run", "pretrain"), ("unisteer.adapt.pretrain", "pretrain"),
-        ("unisteer.eval.protocol", "evaluate"), ("unisteer.flow.benchmark", "run"),
+        ("unisteer.eval.protocol", "evaluate"),
         ("unisteer.envs.demos", "record_demos"), ("unisteer.adapt.ceiling", "steering_ceiling"),
         ("unisteer.experiments.runner", "execute_plan"))
 

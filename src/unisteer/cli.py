@@ -15,7 +15,6 @@ from typing import NoReturn
 from unisteer.errors import UserError, one_line
 
 COMMAND_MODULES: tuple[str, ...] = (
-    "unisteer.flow.commands",  # bench inversion
     "unisteer.envs.commands",  # demos
     "unisteer.eval.commands",  # eval
     "unisteer.adapt.commands",  # pretrain, adapt

@@ -1,4 +1,5 @@
-"""Observation encoders reused by the frozen policy and by the noise actor / critic.
+"""Network blocks shared by the frozen policies (:mod:`unisteer.policies`) and the learners
+(:mod:`unisteer.rl`); this module imports nothing from the package, so both floors may use it.
 
 :class:`ImageEncoder` is the small CNN of the paper's noise actor (features ``[32, 32, 32, 32]``,
 strides ``[3, 2, 2, 2]``, as in DrQ / RLPD): all cameras are stacked along the channel axis and run

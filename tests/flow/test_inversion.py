@@ -183,3 +183,20 @@ def test_fit_tied_noise_is_in_bound_exactly_measured_and_improves_on_its_start(t
     a_tied = dec.decode(row.expand(-1, H, -1), cond)
     _, mse_tied = fit_tied_noise(dec, invert(dec, a_tied, cond).noise, a_tied, cond, b, steps=40)
     assert mse_tied.max() < 1e-4
+
+
+def test_the_batched_sweep_matches_one_solve_per_sample(random_field):
+    from unisteer.flow import invert_batched
+
+    dec = FlowDecoder(random_field, num_steps=5)
+    g = torch.Generator().manual_seed(11)
+    z, cond = torch.randn(5, H, A, generator=g), torch.randn(5, D, generator=g)
+    a = dec.decode(z, cond)
+    singles = [invert(dec, a[i : i + 1], cond[i : i + 1], method="fixed_point", iters=6) for i in range(5)]
+    res = invert_batched(dec, a, cond, batch_size=2, repeats=2, method="fixed_point", iters=6)
+    torch.testing.assert_close(res.noise, torch.cat([r.noise for r in singles]), atol=1e-6, rtol=0)
+    assert res.nfe.tolist() == [6 * 5] * 5 and res.recon_mse.shape == (5,)
+    assert res.seconds > 0 and (res.method, res.iters) == ("fixed_point", 6)
+    assert res.summary()["inversion/seconds_per_sample"] == pytest.approx(res.seconds / 5)
+    with pytest.raises(ValueError, match="batch_size"):
+        invert_batched(dec, a, cond, batch_size=0, method="fixed_point", iters=6)

@@ -7,8 +7,8 @@ import torch
 from policy_helpers import obs_of, tiny_config
 
 from unisteer.flow import FlowDecoder
+from unisteer.nets import conv_output_size
 from unisteer.policies import FlowMatchingPolicy, ImageEncoder, train_policy
-from unisteer.policies.encoders import conv_output_size
 
 
 def test_decoder_uses_the_policy_encoder_and_decodes_chunks(fitted_policy, data, config):

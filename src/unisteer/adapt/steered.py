@@ -137,6 +137,14 @@ class SteeredPolicy:
         unbatched = np.asarray(obs["state"]).ndim == 1
         return self.decoder.encode({k: np.asarray(v)[None] if unbatched else v for k, v in obs.items()})
 
+    def cond_of_stored_state(self, state: torch.Tensor | np.ndarray) -> torch.Tensor:
+        """``cond: (B, C)`` recomputed from buffer rows' ``obs/state: (B, D)`` (the policy-normalised
+        state the actor reads, :meth:`actor_obs`): un-normalised and encoded again, no gradient.
+        State-mode policies only (an image policy's cond needs the images)."""
+        s = torch.as_tensor(state).to(self.policy.dtype)
+        with torch.no_grad():
+            return self.decoder.encode({"state": self.policy.state_normalizer.unnormalize(s)})
+
     def decode(self, z: torch.Tensor, cond: torch.Tensor) -> np.ndarray:
         """``z: (B, H, A)`` (or a tied ``(B, 1, A)``) normalised noise -> ``(B, H, 7)`` float64 chunks in
         environment units."""

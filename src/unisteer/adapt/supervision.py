@@ -82,9 +82,8 @@ def direct_update(
 ) -> dict[str, float]:
     """One step of direct action supervision through the frozen decoder."""
     policy = steered.policy
-    state = policy.state_normalizer.unnormalize(batch["obs"]["state"].to(policy.dtype))
+    cond = steered.cond_of_stored_state(batch["obs"]["state"])
     with torch.no_grad():
-        cond = steered.decoder.encode({"state": state})
         target = policy.normalize_actions(batch["action_h"].to(policy.dtype))
     z = steered.expand(_actor_mean(agent, batch["obs"])).to(policy.dtype)
     loss = (steered.decoder.decode(z, cond, grad=True) - target).pow(2).mean()

@@ -1,11 +1,13 @@
 """Table 3: every correction the UniSteer runs collected, inverted offline with each solver.
 
 A correction is one row of a run's ``demo_buffer.journal``: the policy-normalised state and the
-executed correction ``action_h: (H, 7)`` in environment units. For each solver setting the state's
-``cond`` is recomputed with the run's frozen base policy, the correction is normalised
-(``SteeredPolicy.normalize_chunk``) and inverted; the recovered noise is decoded and compared with
-the correction: ``action loss = mean((G(s, z_hat) - a_h)**2)`` over H x A in normalised action
-units (``InversionResult.recon_mse``). Time per sample is the solver's wall time divided by the
+executed correction ``action_h: (H, 7)`` in environment units. The state's ``cond`` is recomputed
+with the run's frozen base policy (``SteeredPolicy.cond_of_stored_state``), the correction is
+normalised (``SteeredPolicy.normalize_chunk``) and, for each solver setting, inverted with
+:func:`unisteer.flow.invert_batched` (the one solver sweep, shared with
+``benchmarks/inversion.py``); the recovered noise is decoded and compared with the correction:
+``action loss = mean((G(s, z_hat) - a_h)**2)`` over H x A in normalised action units
+(``InversionResult.recon_mse``). Time per sample is the solver's wall time divided by the
 corrections it solved (``batch_size`` per call; 1 is the online setting).
 """
 
@@ -17,11 +19,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from unisteer.adapt.checkpoint import path_from_run
 from unisteer.adapt.steered import SteeredPolicy
 from unisteer.experiments.config import Table3Config
+from unisteer.flow import concat_results, invert_batched
 from unisteer.policies import FlowMatchingPolicy
 from unisteer.rl import DemoBuffer
 
@@ -32,7 +34,7 @@ class Corrections:
 
     policy_dir: str
     state: np.ndarray
-    """``(N, D)`` float32, environment units (unnormalised)."""
+    """``(N, D)`` float32, policy-normalised (the buffer's ``obs/state``)."""
     action_h: np.ndarray
     """``(N, H, 7)`` float32, environment units."""
 
@@ -44,7 +46,6 @@ def collect_corrections(run_dirs: list[Path]) -> list[Corrections]:
         ValueError: a run has no ``policy_dir`` in its summary (built from an in-memory policy).
     """
     groups: dict[str, list[tuple[np.ndarray, np.ndarray]]] = {}
-    policies: dict[str, SteeredPolicy] = {}
     for run_dir in run_dirs:
         summary = json.loads((Path(run_dir) / "summary.json").read_text())
         journal = Path(run_dir) / "demo_buffer.journal"
@@ -55,12 +56,9 @@ def collect_corrections(run_dirs: list[Path]) -> list[Corrections]:
         if recorded is None:
             raise ValueError(f"{run_dir}: summary.json has no policy_dir; cannot recompute cond")
         pdir = str(recorded.resolve())
-        if pdir not in policies:
-            policies[pdir] = SteeredPolicy(FlowMatchingPolicy.load(pdir))
         buf = DemoBuffer.from_journal(journal, max(rows, 1), resume=False)
         n = len(buf)
-        norm_state = torch.as_tensor(buf.data["obs/state"][:n])
-        state = policies[pdir].policy.state_normalizer.unnormalize(norm_state).float().numpy()
+        state = np.asarray(buf.data["obs/state"][:n], np.float32)
         groups.setdefault(pdir, []).append((state, np.asarray(buf.data["action_h"][:n], np.float32)))
     return [
         Corrections(p, np.concatenate([s for s, _ in g]), np.concatenate([a for _, a in g]))
@@ -90,37 +88,28 @@ def inversion_table(sets: list[Corrections], cfg: Table3Config) -> list[dict[str
     "loss_mean", "loss_median", "loss_p90", "nfe_mean", "converged_fraction"}`` (losses in
     normalised action units squared)."""
     sets = _subsample(sets, cfg.max_samples)
-    steered = {c.policy_dir: SteeredPolicy(FlowMatchingPolicy.load(c.policy_dir)) for c in sets}
+    targets = []  # (decoder, cond, normalised corrections) of each base policy
+    for c in sets:
+        sp = SteeredPolicy(FlowMatchingPolicy.load(c.policy_dir))
+        targets.append((sp.decoder, sp.cond_of_stored_state(c.state), sp.normalize_chunk(c.action_h)))
     rows = []
     for method, m in solver_settings(cfg):
-        mse: list[torch.Tensor] = []
-        nfe: list[torch.Tensor] = []
-        conv: list[torch.Tensor] = []
-        seconds = 0.0
-        for c in sets:
-            sp = steered[c.policy_dir]
-            for lo in range(0, len(c.state), cfg.batch_size):
-                hi = min(lo + cfg.batch_size, len(c.state))
-                cond = sp.decoder.encode({"state": torch.as_tensor(c.state[lo:hi]).to(sp.policy.dtype)})
-                res = sp.invert(c.action_h[lo:hi], cond, method=method, iters=m)
-                seconds += res.seconds
-                mse.append(res.recon_mse.double())
-                nfe.append(res.nfe.double())
-                conv.append(res.converged.double())
-        if not mse:
+        if not targets:
             break
-        loss = torch.cat(mse)
+        res = concat_results([invert_batched(dec, a, cond, batch_size=cfg.batch_size, method=method, iters=m)
+                              for dec, cond, a in targets])
+        summary = res.summary()
         rows.append(
             {
                 "solver": method,
                 "M": m,
-                "samples": int(loss.numel()),
-                "seconds_per_sample": seconds / loss.numel(),
-                "loss_mean": float(loss.mean()),
-                "loss_median": float(loss.median()),
-                "loss_p90": float(torch.quantile(loss, 0.9)),
-                "nfe_mean": float(torch.cat(nfe).mean()),
-                "converged_fraction": float(torch.cat(conv).mean()),
+                "samples": int(res.recon_mse.numel()),
+                "seconds_per_sample": summary["inversion/seconds_per_sample"],
+                "loss_mean": summary["inversion/recon_mse_mean"],
+                "loss_median": summary["inversion/recon_mse_median"],
+                "loss_p90": summary["inversion/recon_mse_p90"],
+                "nfe_mean": summary["inversion/nfe_mean"],
+                "converged_fraction": summary["inversion/converged_fraction"],
             }
         )
     return rows

@@ -10,7 +10,14 @@ Public API (a contract other modules and external checks rely on)::
 
 from unisteer.flow.bounded import fit_tied_noise, project_to_bound
 from unisteer.flow.decoder import DecodeTrace, FlowDecoder, paper_time_grid, pi0_time_grid
-from unisteer.flow.inversion import DEFAULT_TOL, METHODS, InversionResult, invert
+from unisteer.flow.inversion import (
+    DEFAULT_TOL,
+    METHODS,
+    InversionResult,
+    concat_results,
+    invert,
+    invert_batched,
+)
 
 __all__ = [
     "DEFAULT_TOL",
@@ -18,7 +25,9 @@ __all__ = [
     "DecodeTrace",
     "FlowDecoder",
     "InversionResult",
+    "concat_results",
     "invert",
+    "invert_batched",
     "paper_time_grid",
     "pi0_time_grid",
     "fit_tied_noise",

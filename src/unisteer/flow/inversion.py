@@ -434,3 +434,48 @@ def invert(
         tol=tol,
         loss_curve=curve,
     )
+
+
+def concat_results(results: list[InversionResult]) -> InversionResult:
+    """One :class:`InversionResult` for the samples of ``results`` (solved with the same settings),
+    in order; ``seconds`` is the sum of their solve times."""
+    if not results:
+        raise ValueError("no inversion results to concatenate")
+    first = results[0]
+    if any((r.method, r.iters, r.tol) != (first.method, first.iters, first.tol) for r in results):
+        raise ValueError("cannot concatenate inversion results of different solver settings")
+
+    def cat(name: str) -> torch.Tensor:
+        return torch.cat([getattr(r, name) for r in results])
+
+    return InversionResult(
+        noise=cat("noise"), recon_mse=cat("recon_mse"), nfe=cat("nfe"), converged=cat("converged"),
+        seconds=sum(r.seconds for r in results), step_residuals=cat("step_residuals"),
+        step_contraction=cat("step_contraction"), method=first.method, iters=first.iters, tol=first.tol,
+    )
+
+
+def invert_batched(
+    decoder: FlowDecoder,
+    actions: torch.Tensor,
+    cond: Any,
+    *,
+    batch_size: int | None = None,
+    repeats: int = 1,
+    **solver: Any,
+) -> InversionResult:
+    """:func:`invert` over ``actions: (N, H, A)`` in batches of ``batch_size`` (all at once if
+    None; 1 is the online setting), each solve repeated ``repeats`` times keeping the fastest wall
+    time (the solvers are deterministic: on a shared machine the minimum is the least disturbed
+    measurement). ``solver``: :func:`invert`'s settings (``method``, ``iters``, ``tol``, ...).
+    This is the one solver sweep of the inversion benchmark and of Table 3."""
+    n = actions.shape[0]
+    step = n if batch_size is None else int(batch_size)
+    if step < 1 or repeats < 1:
+        raise ValueError(f"batch_size and repeats must be >= 1, got {batch_size} and {repeats}")
+    parts = []
+    for lo in range(0, n, step):
+        idx = torch.arange(lo, min(lo + step, n))
+        a, c = actions[idx], index_cond(cond, idx)
+        parts.append(min((invert(decoder, a, c, **solver) for _ in range(repeats)), key=lambda r: r.seconds))
+    return concat_results(parts)

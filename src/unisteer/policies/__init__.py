@@ -10,9 +10,9 @@ actions = policy.sample({"state": torch.as_tensor(data.states[:8])})   # (8, 16,
 decoder = policy.decoder()   # FlowDecoder over NORMALISED actions (see docs/policy.md)
 """
 
+from unisteer.nets import ImageEncoder
 from unisteer.policies import presets
 from unisteer.policies.configuration_flow_matching import FlowMatchingPolicyConfig
-from unisteer.policies.encoders import ImageEncoder
 from unisteer.policies.modeling_flow_matching import FlowMatchingPolicy
 from unisteer.policies.normalizer import Normalizer, NormalizerNotFittedError
 from unisteer.policies.training import TrainResult, train_policy

@@ -17,7 +17,7 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
-from unisteer.policies.encoders import conv_output_size
+from unisteer.nets import conv_output_size
 from unisteer.policies.layers import ACTIVATIONS
 
 GENERALIST_FIELDS = ("task_names", "task_state_dims", "task", "task_embed_dim")

@@ -30,10 +30,10 @@ import torch
 from torch import nn
 
 from unisteer.flow import FlowDecoder
+from unisteer.nets import ImageEncoder
 from unisteer.policies import checkpoint
 from unisteer.policies._checks import as_tensor, check_uint8_images
 from unisteer.policies.configuration_flow_matching import FlowMatchingPolicyConfig
-from unisteer.policies.encoders import ImageEncoder
 from unisteer.policies.layers import mlp, sinusoidal_time_embedding
 from unisteer.policies.normalizer import Normalizer
 

@@ -7,7 +7,7 @@
 * :class:`StateEncoder` -- low-dim state used directly (concatenation of the named keys), with an
   optional small MLP trunk.
 * :class:`ImageStateEncoder` -- camera images ``(B, S, S, 3)`` uint8 through the shared
-  :class:`unisteer.policies.encoders.ImageEncoder` (the paper's CNN: features [32, 32, 32, 32],
+  :class:`unisteer.nets.ImageEncoder` (the paper's CNN: features [32, 32, 32, 32],
   strides [3, 2, 2, 2]; ``ImageStateEncoder.paper(...)`` builds it), proprio state concatenated.
   The critic loss trains the CNN; the actor sees detached features; the target critic uses a
   Polyak copy.
@@ -59,7 +59,7 @@ class ImageStateEncoder(nn.Module):
     """``cat(cnn([obs[cam] for cam in camera_keys]), obs[state_key])``: CNN features + proprio.
 
     Args:
-        cnn: the shared :class:`unisteer.policies.encoders.ImageEncoder` (or any module taking a list
+        cnn: the shared :class:`unisteer.nets.ImageEncoder` (or any module taking a list
             of ``(B, S, S, 3)`` uint8 camera tensors and exposing ``output_dim``).
         camera_keys: observation keys of the cameras, in the CNN's channel order.
         state_dim: D, width of ``obs[state_key]`` (0 for images only).
@@ -89,7 +89,7 @@ class ImageStateEncoder(nn.Module):
         latent_dim: int | None = None,
     ) -> ImageStateEncoder:
         """The paper's CNN (features [32, 32, 32, 32], strides [3, 2, 2, 2]) over ``camera_keys``."""
-        from unisteer.policies.encoders import ImageEncoder
+        from unisteer.nets import ImageEncoder
 
         cnn = ImageEncoder((32, 32, 32, 32), (3, 2, 2, 2), image_size=image_size,
                            num_cameras=len(camera_keys), latent_dim=latent_dim)
