@@ -8,6 +8,7 @@ from typing import Any
 
 from unisteer.envs.layouts import check_trials
 from unisteer.human.simulated import SimulatedHumanConfig
+from unisteer.rl.config import DEFAULT_NOISE_BOUND
 
 SAC_OVERRIDES = (
     "utd_ratio", "temperature_lr", "init_temperature", "backup_entropy", "target_entropy_per_dim",
@@ -92,7 +93,7 @@ class AdaptConfig:
     # docs/rl.md ("Settings").
     sac_preset: str = "cpu"
     """Noise actor / critic preset (``cpu`` or ``paper``)."""
-    noise_bound: float = 2.0
+    noise_bound: float = DEFAULT_NOISE_BOUND
     """b: the actor's noise is ``b * tanh(u)``; overrides the preset (DSRL's action_magnitude:
     dsrl_pi0 1.0 on Libero, 2.0 on Aloha, 2.5 on the robot; ajwagen/dsrl 1.5)."""
     noise_param: str = "full"

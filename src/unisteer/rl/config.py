@@ -14,6 +14,10 @@ from typing import Any, Literal
 Reduction = Literal["min", "mean"]
 
 
+DEFAULT_NOISE_BOUND = 2.0
+"""The one default of the noise bound b, for SACConfig and AdaptConfig (DSRL's 2.0 on Aloha, within
+the 1.0-2.5 of its setups; the adaptation runs' default)."""
+
 @dataclass
 class SACConfig:
     """Noise-space SAC. The agent's "action" is the decoder's initial noise ``z: (H, A)``."""
@@ -36,8 +40,9 @@ class SACConfig:
     """Discount per chunk step (one transition = one executed chunk)."""
     tau: float = 0.005
     """Polyak rate: ``target <- (1 - tau) * target + tau * online`` after every update."""
-    noise_bound: float = 1.5
-    """b, DSRL's ``action_magnitude``: the actor outputs ``z = b * tanh(u)`` so ``|z| < b``."""
+    noise_bound: float = DEFAULT_NOISE_BOUND
+    """b, DSRL's ``action_magnitude``: the actor outputs ``z = b * tanh(u)`` so ``|z| < b``
+    (default :data:`DEFAULT_NOISE_BOUND`, also :class:`~unisteer.adapt.config.AdaptConfig`'s)."""
     num_critics: int = 2
     """Size of the critic ensemble."""
     critic_reduction: Reduction = "min"
