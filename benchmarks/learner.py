@@ -58,7 +58,11 @@ def make_ours(preset: str, rows: dict[str, np.ndarray], **overrides: Any) -> Cal
     buf.add_rows({"obs/state": rows["obs"], "next_obs/state": rows["next_obs"],
                   "z": rows["z"].reshape(n, *NOISE_SHAPE), "reward": rows["reward"],
                   "terminated": rows["terminated"], "truncated": rows["truncated"]})
-    return lambda k: agent.update_many(buf, k)
+    def run(k: int) -> None:
+        for _ in range(k):
+            agent.update(buf.sample(BATCH))
+
+    return run
 
 
 def make_sb3(preset: str, rows: dict[str, np.ndarray]) -> Callable[[int], None]:

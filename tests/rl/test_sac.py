@@ -97,24 +97,9 @@ def test_agent_target_ignores_truncated_and_respects_terminated() -> None:
     assert metrics["term"]["train/target_q_mean"] != metrics["base"]["train/target_q_mean"]
 
 
-class CountingSource:
-    def __init__(self, buf) -> None:
-        self.buf, self.calls, self.sizes = buf, 0, []
-
-    def sample(self, batch_size: int) -> dict:
-        self.calls += 1
-        self.sizes.append(batch_size)
-        return self.buf.sample(batch_size)
-
-
-def test_update_many_pulls_that_many_batches(buffer) -> None:
-    agent = make_agent()
-    src = CountingSource(buffer)
-    critic_before = [p.detach().clone() for p in agent.critic.parameters()]
-    m = agent.update_many(src, 7)
-    assert src.calls == 7 and set(src.sizes) == {agent.cfg.batch_size}
-    assert agent.num_updates == 7 and m["train/num_updates"] == 7 and m["train/updates_this_call"] == 7
-    assert any(not torch.equal(a, b) for a, b in zip(critic_before, agent.critic.parameters(), strict=True))
+def updates(agent, buffer, k: int) -> list[dict[str, float]]:
+    """``k`` updates, each on a fresh batch: their metrics."""
+    return [agent.update(buffer.sample(agent.cfg.batch_size)) for _ in range(k)]
 
 
 def test_act_shapes_and_bound() -> None:
@@ -127,15 +112,15 @@ def test_act_shapes_and_bound() -> None:
 
 def test_state_dict_round_trip_continues_identically(buffer) -> None:
     agent = make_agent()
-    agent.update_many(buffer, 3)
+    updates(agent, buffer, 3)
     ckpt = copy.deepcopy(agent.state_dict())
     buf_state = copy.deepcopy(buffer.state_dict())
-    expected = [agent.update_many(buffer, 2) for _ in range(2)]
+    expected = updates(agent, buffer, 4)
 
     resumed = make_agent(seed=123)  # different init: everything must come from the checkpoint
     resumed.load_state_dict(ckpt)
     buffer.load_state_dict(buf_state)
-    got = [resumed.update_many(buffer, 2) for _ in range(2)]
+    got = updates(resumed, buffer, 4)
     assert got == expected
 
 
@@ -209,7 +194,7 @@ def test_image_encoder_path_trains_cnn_and_keeps_a_target_copy() -> None:
                   "terminated": np.zeros(n, bool), "truncated": np.zeros(n, bool)})
     w0 = agent.encoder.cnn.convs[0].weight.detach().clone()
     wt0 = agent.encoder_target.cnn.convs[0].weight.detach().clone()
-    agent.update_many(buf, 1)
+    updates(agent, buf, 1)
     w1 = agent.encoder.cnn.convs[0].weight.detach()
     assert not torch.equal(w0, w1)
     expected = wt0 + 0.005 * (w1 - wt0)
@@ -222,9 +207,9 @@ def test_compiled_agent_matches_eager(buffer) -> None:
     """cfg.compile=True (torch.compile of actor.squash and the critics) gives the eager metrics."""
     eager, compiled = make_agent(), make_agent(tiny_config(compile=True))
     buf_state = copy.deepcopy(buffer.state_dict())
-    m_eager = eager.update_many(buffer, 2)
+    m_eager = updates(eager, buffer, 2)[-1]
     buffer.load_state_dict(buf_state)
-    m_comp = compiled.update_many(buffer, 2)
+    m_comp = updates(compiled, buffer, 2)[-1]
     for k, v in m_eager.items():
         assert m_comp[k] == pytest.approx(v, rel=1e-4, abs=1e-5), k
 

@@ -6,7 +6,7 @@ Public API::
     cfg = get_preset("cpu")                          # or "paper"; get_preset("cpu", noise_bound=2.0)
     agent = SACAgent(cfg, StateEncoder({"state": 64}), noise_shape=(16, 7), seed=0)
     z = agent.act(obs, deterministic=False)          # (B, H, A), |z| < cfg.noise_bound
-    metrics = agent.update_many(buffer, num_updates=cfg.utd_ratio)
+    metrics = agent.update(buffer.sample(cfg.batch_size))  # one SAC update, float metrics
 
 The pieces (``NoiseActor``, ``EnsembleCritic``, ``update_critic`` / ``update_actor`` /
 ``update_temperature`` / ``soft_update`` / ``td_target``) are importable on their own.

@@ -7,8 +7,7 @@
     log psi(z|s) = sum_d [ log N(u_d; mu_d, sigma_d) - log b - log(1 - tanh(u_d)^2) ]
 
 The deterministic output (what SFT on inverted corrections supervises, and what evaluation uses)
-is ``mean_z = b * tanh(mu)``; the pre-tanh mean ``mu`` is exposed by :meth:`NoiseActor.pre_tanh_mean`
-for losses that prefer the unbounded space.
+is ``mean_z = b * tanh(mu)``.
 """
 
 from __future__ import annotations
@@ -118,20 +117,3 @@ class NoiseActor(nn.Module):
         """Deterministic noise ``b * tanh(mu(s))``: ``(B, H, A)``, inside ``(-b, b)``."""
         mu, _ = self.dist_params(features)
         return self._unflat(self.noise_bound * torch.tanh(mu))
-
-    def pre_tanh_mean(self, features: torch.Tensor) -> torch.Tensor:
-        """Unsquashed mean ``mu(s)``: ``(B, H, A)``, unbounded; ``mean = b * tanh(pre_tanh_mean)``."""
-        mu, _ = self.dist_params(features)
-        return self._unflat(mu)
-
-    def log_prob(self, features: torch.Tensor, z: torch.Tensor, *, eps: float = 1e-6) -> torch.Tensor:
-        """``log psi(z | s)``: ``(B,)`` nats for given noise ``z: (B, H, A)``.
-
-        ``z / b`` is clamped to ``[-1 + eps, 1 - eps]`` before ``atanh`` (targets on or beyond the
-        bound have no finite density otherwise); callers that care should count such targets.
-        """
-        mu, log_std = self.dist_params(features)
-        y = (z.reshape(z.shape[0], -1) / self.noise_bound).clamp(-1.0 + eps, 1.0 - eps)
-        u = torch.atanh(y)
-        normal = -0.5 * ((u - mu) / log_std.exp()).square() - log_std - _HALF_LOG_2PI
-        return (normal - math.log(self.noise_bound) - log1m_tanh_sq(u)).sum(-1)

@@ -3,7 +3,6 @@
     agent = SACAgent(get_preset("cpu"), StateEncoder({"state": 64}), noise_shape=(16, 7), seed=0)
     z = agent.act({"state": obs}, deterministic=False)     # (B, 16, 7) noise for the decoder
     metrics = agent.update(buffer.sample(256))              # critic -> actor -> temperature -> Polyak
-    metrics = agent.update_many(buffer, num_updates=cfg.utd_ratio)
 
 The observation encoder is shared: the critic loss trains it, the actor sees detached features,
 the target critic uses a Polyak copy (no copy when the encoder has no parameters).
@@ -14,7 +13,7 @@ from __future__ import annotations
 import contextlib
 import copy
 from collections.abc import Mapping
-from typing import Any, Protocol
+from typing import Any
 
 import numpy as np
 import torch
@@ -25,10 +24,6 @@ from unisteer.rl.config import SACConfig
 from unisteer.rl.critic import EnsembleCritic
 from unisteer.rl.encoders import has_parameters
 from unisteer.rl.sac import soft_update, update_actor, update_critic, update_temperature
-
-
-class BatchSource(Protocol):
-    def sample(self, batch_size: int) -> dict[str, Any]: ...
 
 
 def _adam(params: list[nn.Parameter] | list[torch.Tensor], lr: float, *, fused: bool) -> torch.optim.Adam:
@@ -172,23 +167,6 @@ class SACAgent:
             soft_update(self.encoder_target, self.encoder, cfg.tau)
         self.num_updates += 1
         return metrics
-
-    def update_many(self, buffer: BatchSource, num_updates: int) -> dict[str, float]:
-        """``num_updates`` updates, each on a fresh ``buffer.sample(cfg.batch_size)``; mean metrics.
-
-        Adds ``train/num_updates`` (the agent's total so far) and ``train/updates_this_call``.
-        """
-        if num_updates < 1:
-            raise ValueError(f"num_updates must be >= 1, got {num_updates}")
-        history: dict[str, list[torch.Tensor | float]] = {}
-        for _ in range(num_updates):
-            for k, v in self._update(buffer.sample(self.cfg.batch_size)).items():
-                history.setdefault(k, []).append(v)
-        out = {k: float(torch.stack([torch.as_tensor(x) for x in vs]).double().mean())
-               for k, vs in history.items()}
-        out["train/num_updates"] = float(self.num_updates)
-        out["train/updates_this_call"] = float(num_updates)
-        return out
 
     # ------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
