@@ -249,3 +249,15 @@ def test_direct_supervision_has_no_noise_targets(tmp_path, base_policy):
     assert (demo["inversion_error"] == NO_INVERSION).all() and (demo["z"] == 0).all()
     assert len(run.rl_buffer) == run.state.chunks - rnd["human/chunks"]  # only autonomous chunks
     assert "sft/loss" in rnd and np.isfinite(rnd["sft/loss"])  # the action loss was optimised
+
+
+def test_the_schedule_table_lists_every_schedule_and_its_steps():
+    from unisteer.adapt.config import SCHEDULES
+    from unisteer.adapt.loop import SCHEDULE_ORDER, chunk_update_steps
+
+    assert set(SCHEDULE_ORDER) == set(SCHEDULES)
+    assert chunk_update_steps("sft_then_rl", rl_updates=3, sft_updates=2) == ["sft", "rl", "sft", "rl", "rl"]
+    assert chunk_update_steps("rl_then_sft", rl_updates=1, sft_updates=3) == ["rl", "sft", "sft", "sft"]
+    assert chunk_update_steps("sft_only", rl_updates=3, sft_updates=2) == ["sft", "sft"]
+    assert chunk_update_steps("rl_only", rl_updates=2, sft_updates=5) == ["rl", "rl"]
+    assert chunk_update_steps("sft_then_rl", rl_updates=2, sft_updates=0) == ["rl", "rl"]

@@ -9,8 +9,9 @@ the human (UniSteer only), who may take over with a correction ``a_h``:
   store ``(s, hat z_h, r, s')`` in the RL buffer and, with ``a_h`` and the inversion error, in the
   demo buffer (journaled to disk as it grows, so a killed run loses no completed correction).
 
-After every chunk (past warm-up) come ``max(utd_ratio, sft_updates_per_chunk)`` update steps in the
-configured schedule order (SFT on a demo batch, SAC on an RL batch). Episodes are grouped in rounds;
+After every chunk (past warm-up) come the update steps of the configured schedule
+(:data:`SCHEDULE_ORDER`, :func:`chunk_update_steps`: SFT on a demo batch, SAC on an RL batch).
+Episodes are grouped in rounds;
 each round ends with accounting, an optional evaluation with the 20-trial protocol, and a
 checkpoint from which ``resume`` continues.
 """
@@ -33,6 +34,27 @@ from unisteer.rl import DemoBuffer, ReplayBuffer, reduce_ensemble, sample_mixed
 from unisteer.rl.journal import rewind_journal
 
 NO_INVERSION = -1.0
+
+SCHEDULE_ORDER: dict[str, tuple[str, ...]] = {
+    "sft_then_rl": ("sft", "rl"),  # each pair: an SFT step, then a SAC step (the paper's order)
+    "rl_then_sft": ("rl", "sft"),
+    "sft_only": ("sft",),
+    "rl_only": ("rl",),
+}
+"""The update steps of one pair, in order, per ``AdaptConfig.schedule``."""
+
+
+def chunk_update_steps(schedule: str, *, rl_updates: int, sft_updates: int) -> list[str]:
+    """The update steps after one chunk, in order (``"sft"``: one SFT step on a demo batch,
+    ``"rl"``: one SAC update on an RL batch): ``max(rl_updates, sft_updates)`` pairs in the order
+    of :data:`SCHEDULE_ORDER`, the step of a kind left out once its count is used up.
+
+    >>> chunk_update_steps("sft_then_rl", rl_updates=3, sft_updates=1)
+    ['sft', 'rl', 'rl', 'rl']
+    """
+    order = SCHEDULE_ORDER[schedule]
+    counts = {"rl": rl_updates if "rl" in order else 0, "sft": sft_updates if "sft" in order else 0}
+    return [step for i in range(max(counts.values(), default=0)) for step in order if i < counts[step]]
 """``inversion_error`` of a demo row under direct action supervision (no noise target exists)."""
 
 
@@ -136,18 +158,14 @@ class Adaptation(RunBase):
         }
 
     def _update(self) -> None:
+        """The update steps after one chunk (:func:`chunk_update_steps`); without a human (DSRL)
+        SAC only, and no SFT step before the demo buffer has a row."""
         cfg = self.cfg
-        utd = self.agent.cfg.utd_ratio
-        do_sft = cfg.uses_human and cfg.schedule != "rl_only" and len(self.demo_buffer) > 0
-        do_rl = not (cfg.uses_human and cfg.schedule == "sft_only")
-        for i in range(max(utd, cfg.sft_updates_per_chunk)):
-            sft_now = do_sft and i < cfg.sft_updates_per_chunk
-            if sft_now and cfg.schedule != "rl_then_sft":
-                self._sft_step()
-            if do_rl and i < utd:
-                self._rl_step()
-            if sft_now and cfg.schedule == "rl_then_sft":
-                self._sft_step()
+        schedule = cfg.schedule if cfg.uses_human else "rl_only"
+        sft = cfg.sft_updates_per_chunk if len(self.demo_buffer) > 0 else 0
+        steps = {"rl": self._rl_step, "sft": self._sft_step}
+        for step in chunk_update_steps(schedule, rl_updates=self.agent.cfg.utd_ratio, sft_updates=sft):
+            steps[step]()
 
     def _burst(self, bar: tqdm) -> None:
         """``burst_updates`` SAC updates once the warm-up episodes are in (dsrl_pi0's 5 000)."""
