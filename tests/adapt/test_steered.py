@@ -24,8 +24,13 @@ def test_unbatched_observation_encodes_and_decodes(use_images):
     cond = st.encode(obs)
     chunk = st.decode(torch.zeros(1, 16, 7), cond)
     assert cond.shape[0] == 1 and chunk.shape == (1, 16, 7)
-    # decode returns environment units: z = 0 decodes near the (de-normalised) mean action.
-    assert np.isfinite(chunk).all()
+    # decode returns environment units: the same chunk as the policy's own normalised decode,
+    # mapped through the action statistics (per action dimension, fitted above).
+    normalised = st.decoder.decode(torch.zeros(1, 16, 7), cond)
+    np.testing.assert_allclose(chunk, st.policy.unnormalize_actions(normalised).double().numpy(), atol=1e-5)
+    mean, std = st.policy.action_normalizer.mean.numpy(), st.policy.action_normalizer.std.numpy()
+    np.testing.assert_allclose(chunk[0], normalised[0].numpy() * std + mean, atol=1e-5)  # per action dim
+    assert not np.allclose(chunk, normalised.numpy(), atol=0.05)  # units differ: a real conversion
     # normalize_chunk inverts the policy's un-normalisation exactly.
     back = st.policy.unnormalize_actions(st.normalize_chunk(chunk)).numpy()
     np.testing.assert_allclose(back, chunk, atol=1e-5)
@@ -41,3 +46,23 @@ def test_policy_is_frozen_and_prefix_validated():
         SteeredPolicy(_policy(False), execute_steps=0)
     with pytest.raises(ValueError):
         SteeredPolicy(_policy(False), execute_steps=17)
+
+
+@pytest.mark.parametrize("use_images", [False, True])
+def test_the_encoder_runs_once_per_acted_chunk(use_images):
+    """One encode per chunk (also in image mode, where the actor reads the encoder's prefix) and
+    K velocity evaluations: the decoder and the actor share the one cond."""
+    st = SteeredPolicy(_policy(use_images))
+    encodes, velocities = [], []
+    encode, velocity = st.decoder.encoder, st.decoder.velocity
+    st.decoder.encoder = lambda obs: (encodes.append(1), encode(obs))[1]
+    st.decoder.velocity = lambda x, t, c: (velocities.append(1), velocity(x, t, c))[1]
+    seen = []
+    agent = SteeredAgent(st, lambda view: (seen.append(view), torch.zeros(1, 16, 7))[1], seed=0)
+    obs = {"state": np.zeros(7, np.float32)}
+    if use_images:
+        obs |= {"side": np.zeros((84, 84, 3), np.uint8), "wrist": np.full((84, 84, 3), 9, np.uint8)}
+    for _ in range(3):
+        agent.act_chunk(obs, None)
+    assert len(encodes) == 3 and len(velocities) == 3 * st.policy.config.num_steps
+    assert ("cond" in seen[0]) == use_images  # the prefix view got the chunk's cond, not a re-encode

@@ -44,17 +44,25 @@ def test_pi0_convention_gives_the_same_decode(random_field):
     torch.testing.assert_close(pi0.decode(z, cond), paper.decode(z, cond), atol=1e-5, rtol=1e-5)
 
 
-def test_encoder_runs_once_per_decode(random_field):
-    calls = []
+def test_decode_reuses_the_given_cond_for_every_euler_step(random_field):
+    """``encode`` runs the encoder once; ``decode`` then makes K velocity calls on that very cond
+    (never re-encoding, never copying it)."""
+    encodes, seen = [], []
 
     def encoder(obs):
-        calls.append(1)
-        return obs["state"]
+        encodes.append(1)
+        return obs["state"] * 1.0
 
-    dec = FlowDecoder(random_field, encoder=encoder)
+    def velocity(x, t, cond):
+        seen.append(cond)
+        return random_field(x, t, cond)
+
+    dec = FlowDecoder(velocity, num_steps=7, encoder=encoder)
     cond = dec.encode({"state": torch.randn(2, D)})
     dec.decode(torch.randn(2, H, A), cond)
-    assert len(calls) == 1
+    dec.decode(torch.randn(2, H, A), cond)  # a second decode of the same state: still no encode
+    assert len(encodes) == 1
+    assert len(seen) == 2 * 7 and all(c is cond for c in seen)
 
 
 @pytest.mark.parametrize(
