@@ -31,36 +31,58 @@ def _run(cfg, run_dir, policy, rounds=None, resume=False):
 
 
 def test_dsrl_learns_only_in_noise_space(tmp_path, base_policy):
-    """Adaptation updates the actor and critics; the base policy's weights stay bit-identical.
-    (That success rises is tested where steering is the only way: test_steering_learns.py.)"""
+    """Adaptation moves the actor and the critics -- the actor's noise for a fixed state changes and
+    the critic's TD loss falls -- while the base policy stays bit-identical, so the chunk decoded
+    from a fixed noise does not change. (That success rises is tested where steering is the only
+    way: test_steering_learns.py.)"""
     before = {k: v.clone() for k, v in base_policy.state_dict().items()}
     cfg = AdaptConfig(method="dsrl", total_env_steps=1500, seed=0, **SMALL)
-    run = _run(cfg, tmp_path / "dsrl", base_policy)
+    run = Adaptation(cfg, tmp_path / "dsrl", policy=base_policy, progress=False)
+    obs = run.start_episode()
+    cond = run.steered.encode(obs)
+    view = {k: torch.as_tensor(v)[None] for k, v in run.steered.actor_obs(obs, cond=cond).items()}
+    z_fixed = torch.randn(1, 16, 7, generator=torch.Generator().manual_seed(0))
+    chunk_before = run.steered.decode(z_fixed, cond)
+    actor_before = run.agent.act(view, deterministic=True).clone()
+    critic_before = [p.detach().clone() for p in run.agent.critic.parameters()]
+    try:
+        run.run()
+    finally:
+        run.close()
     summary = json.loads((tmp_path / "dsrl" / "summary.json").read_text())
     evals = read_metrics(tmp_path / "dsrl", "eval")
     assert evals[0]["eval/policy"] == "base" and evals[-1]["eval/policy"] == "adapted"
     assert summary["env_steps"] >= 1500 and summary["policy_frozen"]
     after = base_policy.state_dict()
     assert all(torch.equal(before[k], after[k]) for k in before)
+    np.testing.assert_array_equal(run.steered.decode(z_fixed, cond), chunk_before)  # G(s, z) unchanged
     assert run.agent.num_updates > 50
+    assert (run.agent.act(view, deterministic=True) - actor_before).abs().max() > 1e-3  # the actor moved
+    critic_after = run.agent.critic.parameters()
+    assert any(not torch.equal(a, b) for a, b in zip(critic_before, critic_after, strict=True))
     rounds = read_metrics(tmp_path / "dsrl", "round")
-    assert all(np.isfinite(r["train/critic_loss"]) for r in rounds if "train/critic_loss" in r)
+    losses = [r["train/critic_loss"] for r in rounds if "train/critic_loss" in r]
+    assert len(losses) >= 2 and all(np.isfinite(losses))
+    assert losses[-1] < losses[0], losses  # the critic fits its targets better than at the start
 
 
 @pytest.mark.slow
 def test_unisteer_beats_dsrl_at_the_same_budget(tmp_path, base_policy):
     """pick_spoon under the shift: the base policy fails every OOD placement. With the same
-    interaction budget and seed, human corrections inverted into noise targets beat noise-space
-    RL alone (a light learner, 2 updates per chunk and no burst, keeps it a few minutes)."""
-    finals = {}
-    for method in ("unisteer", "dsrl"):
-        cfg = AdaptConfig(method=method, total_env_steps=2000, seed=0, utd_ratio=2, burst_updates=0)
-        _run(cfg, tmp_path / method, base_policy)
-        summary = json.loads((tmp_path / method / "summary.json").read_text())
-        assert summary["initial"]["eval/ood"] == 0.0
-        assert 2000 <= summary["env_steps"] < 2600
-        finals[method] = summary["final"]["eval/overall"]
-    assert finals["unisteer"] > finals["dsrl"], finals
+    interaction budget, human corrections inverted into noise targets beat noise-space RL alone on
+    each of two seeds (a light learner, 2 updates per chunk and no burst, and evaluations only at the
+    start and the end keep it a few minutes)."""
+    finals: dict[str, list[float]] = {"unisteer": [], "dsrl": []}
+    for seed in (0, 1):
+        for method in finals:
+            cfg = AdaptConfig(method=method, total_env_steps=2000, seed=seed, utd_ratio=2, burst_updates=0,
+                              eval_every_rounds=1000)
+            _run(cfg, tmp_path / f"{method}{seed}", base_policy)
+            summary = json.loads((tmp_path / f"{method}{seed}" / "summary.json").read_text())
+            assert summary["initial"]["eval/ood"] == 0.0
+            assert 2000 <= summary["env_steps"] < 2600
+            finals[method].append(summary["final"]["eval/overall"])
+    assert all(u > d for u, d in zip(finals["unisteer"], finals["dsrl"], strict=True)), finals
 
 
 def test_corrections_land_in_both_buffers_and_invert_back(tmp_path, base_policy):
@@ -76,8 +98,7 @@ def test_corrections_land_in_both_buffers_and_invert_back(tmp_path, base_policy)
     steered = run.steered
 
     def decode_error(z, obs_state, action_h):
-        state = steered.policy.state_normalizer.unnormalize(obs_state)
-        cond = steered.decoder.encode({"state": state})
+        cond = steered.cond_of_stored_state(obs_state)
         target = steered.normalize_chunk(action_h.numpy())
         return (steered.decoder.decode(z, cond) - target).pow(2).flatten(1).mean(1)
 
