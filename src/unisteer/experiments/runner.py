@@ -95,6 +95,80 @@ def ensure_base_policies(plan: Plan, runs_dir: Path, *, progress: bool) -> None:
         pretrain(spec, runs_dir=runs_dir, progress=progress)
 
 
+Todo = list[tuple[RunSpec, Path, bool]]
+"""Runs to execute: ``(spec, run_dir, resumed)``."""
+
+
+def _outcome(out: Path, spec: RunSpec, run_dir: Path, resumed: bool, seconds: float,
+             exc: BaseException | None) -> RunOutcome:
+    """Log one executed run (its traceback in ``ERROR_FILE`` if it failed) and return its outcome."""
+    error = None
+    if exc is not None:
+        error = f"{type(exc).__name__}: {exc}"
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / ERROR_FILE).write_text("".join(traceback.format_exception(exc)))
+        print(f"run {spec.task}/{spec.label}/seed{spec.seed} FAILED: {error}", file=sys.stderr)
+    else:
+        (run_dir / ERROR_FILE).unlink(missing_ok=True)
+    _log(out, spec, run_dir, seconds, resumed, error)
+    return RunOutcome(run_dir, "failed" if error else "done", seconds, error)
+
+
+def _split(plan: Plan, out: Path, *, resume: bool) -> tuple[list[RunOutcome], Todo]:
+    """The finished runs (skipped) and the runs still to execute. ``FileExistsError`` for an
+    existing run directory without ``resume``."""
+    skipped: list[RunOutcome] = []
+    todo: Todo = []
+    for spec in plan.runs:
+        run_dir = spec.run_dir(out)
+        exists = run_dir.exists() and any(run_dir.iterdir())
+        if exists and not resume:
+            raise FileExistsError(
+                f"{run_dir} exists; pass --resume to skip finished runs and continue the rest"
+            )
+        if is_finished(run_dir):
+            skipped.append(RunOutcome(run_dir, "skipped"))
+        else:
+            todo.append((spec, run_dir, exists))
+    return skipped, todo
+
+
+def _run_in_process(todo: Todo, out: Path, runs_dir: Path, execute: Callable[..., float], bar: tqdm,
+                    progress: bool) -> list[RunOutcome]:
+    outcomes = []
+    for spec, run_dir, resumed in todo:
+        bar.set_postfix_str(f"{spec.task}/{spec.label}/seed{spec.seed}")
+        start = time.perf_counter()
+        try:
+            seconds = execute(spec.config.to_dict(), str(run_dir), str(runs_dir), resumed, progress)
+        except Exception as exc:  # recorded, reported and retried on --resume; the rest go on
+            outcomes.append(_outcome(out, spec, run_dir, resumed, time.perf_counter() - start, exc))
+        else:
+            outcomes.append(_outcome(out, spec, run_dir, resumed, seconds, None))
+        bar.update(1)
+    return outcomes
+
+
+def _run_in_pool(todo: Todo, out: Path, runs_dir: Path, execute: Callable[..., float], bar: tqdm,
+                 jobs: int) -> list[RunOutcome]:
+    outcomes = []
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
+        futures = {
+            pool.submit(execute, spec.config.to_dict(), str(run_dir), str(runs_dir), resumed, False):
+                (spec, run_dir, resumed)
+            for spec, run_dir, resumed in todo
+        }
+        for fut in as_completed(futures):
+            spec, run_dir, resumed = futures[fut]
+            try:
+                outcomes.append(_outcome(out, spec, run_dir, resumed, fut.result(), None))
+            except Exception as exc:  # as in the sequential case
+                outcomes.append(_outcome(out, spec, run_dir, resumed, 0.0, exc))
+            bar.set_postfix_str(f"{spec.task}/{spec.label}/seed{spec.seed}")
+            bar.update(1)
+    return outcomes
+
+
 def execute_plan(
     plan: Plan,
     out: Path,
@@ -118,74 +192,18 @@ def execute_plan(
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-
-    def record(
-        spec: RunSpec, run_dir: Path, resumed: bool, seconds: float, exc: BaseException | None
-    ) -> None:
-        error = None
-        if exc is not None:
-            error = f"{type(exc).__name__}: {exc}"
-            run_dir.mkdir(parents=True, exist_ok=True)
-            tb = "".join(traceback.format_exception(exc))
-            (run_dir / ERROR_FILE).write_text(tb)
-            print(f"run {spec.task}/{spec.label}/seed{spec.seed} FAILED: {error}", file=sys.stderr)
-        else:
-            (run_dir / ERROR_FILE).unlink(missing_ok=True)
-        _log(out, spec, run_dir, seconds, resumed, error)
-        outcomes.append(RunOutcome(run_dir, "failed" if error else "done", seconds, error))
-
     (out / "preset.json").write_text(plan.preset.to_json())
-    todo: list[tuple[RunSpec, Path, bool]] = []
-    outcomes: list[RunOutcome] = []
-    for spec in plan.runs:
-        run_dir = spec.run_dir(out)
-        exists = run_dir.exists() and any(run_dir.iterdir())
-        if exists and not resume:
-            raise FileExistsError(
-                f"{run_dir} exists; pass --resume to skip finished runs and continue the rest"
-            )
-        if is_finished(run_dir):
-            outcomes.append(RunOutcome(run_dir, "skipped"))
-        else:
-            todo.append((spec, run_dir, exists))
+    outcomes, todo = _split(plan, out, resume=resume)
     if not todo:
         return outcomes
     ensure_base_policies(plan, runs_dir, progress=progress)
-    bar = tqdm(
-        total=len(plan.runs), initial=len(outcomes), desc="experiment runs", unit="run", disable=not progress
-    )
+    bar = tqdm(total=len(plan.runs), initial=len(outcomes), desc="experiment runs", unit="run",
+               disable=not progress)
     try:
         if jobs <= 1:
-            for spec, run_dir, resumed in todo:
-                bar.set_postfix_str(f"{spec.task}/{spec.label}/seed{spec.seed}")
-                start = time.perf_counter()
-                try:
-                    seconds = execute(spec.config.to_dict(), str(run_dir), str(runs_dir), resumed, progress)
-                except Exception as exc:  # recorded, reported and retried on --resume; the rest go on
-                    record(spec, run_dir, resumed, time.perf_counter() - start, exc)
-                else:
-                    record(spec, run_dir, resumed, seconds, None)
-                bar.update(1)
+            outcomes += _run_in_process(todo, out, runs_dir, execute, bar, progress)
         else:
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-                futures = {
-                    pool.submit(
-                        execute, spec.config.to_dict(), str(run_dir), str(runs_dir), resumed, False
-                    ): (
-                        spec,
-                        run_dir,
-                        resumed,
-                    )
-                    for spec, run_dir, resumed in todo
-                }
-                for fut in as_completed(futures):
-                    spec, run_dir, resumed = futures[fut]
-                    try:
-                        record(spec, run_dir, resumed, fut.result(), None)
-                    except Exception as exc:  # as in the sequential branch
-                        record(spec, run_dir, resumed, 0.0, exc)
-                    bar.set_postfix_str(f"{spec.task}/{spec.label}/seed{spec.seed}")
-                    bar.update(1)
+            outcomes += _run_in_pool(todo, out, runs_dir, execute, bar, jobs)
     finally:
         bar.close()
     return outcomes
