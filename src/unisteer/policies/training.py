@@ -139,21 +139,11 @@ def train_policy(
             f"need steps, batch_size, log_every >= 1 and lr > 0; got {steps}, {batch_size}, {lr}"
         )
     s, a, ims = _check_data(policy, states, action_chunks, images)
-    tids = None
-    if task_ids is not None or (c.is_generalist and c.task is None):
-        if task_ids is None:
-            raise ValueError("an unbound generalist trains on several tasks: pass task_ids (N,)")
-        tids = policy.task_ids(torch.as_tensor(np.asarray(task_ids)), s.shape[0]).cpu()
+    tids = _task_rows(policy, task_ids, s.shape[0])
     info = policy.fit_normalizers(s, a, task_ids=tids) if fit_normalizers else {}
-    log_path, writer = None, None
-    if log_dir is not None:
-        Path(log_dir).mkdir(parents=True, exist_ok=True)
-        log_path = Path(log_dir) / "metrics.jsonl"
-        if tensorboard:
-            from torch.utils.tensorboard import SummaryWriter
-
-            writer = SummaryWriter(str(log_dir))
+    log_path, writer = _open_log(log_dir, tensorboard=tensorboard)
     opt = torch.optim.AdamW(policy.parameters(), lr=lr, weight_decay=c.weight_decay)
+    clip = c.grad_clip_norm if c.grad_clip_norm > 0 else float("inf")
     losses: list[float] = []
     grad_norms: list[float] = []
     policy.train()
@@ -169,21 +159,13 @@ def train_policy(
             obs = {"state": s[idx].to(policy.device), **{k: v[idx] for k, v in ims.items()}}
             if tids is not None:
                 obs["task_id"] = tids[idx].to(policy.device)
-            loss = policy.loss(obs, a[idx].to(policy.device))
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            clip = c.grad_clip_norm if c.grad_clip_norm > 0 else float("inf")
-            gnorm = float(torch.nn.utils.clip_grad_norm_(policy.parameters(), clip))
-            opt.step()
-            losses.append(float(loss.detach()))
+            loss, gnorm = _step(policy, opt, obs, a[idx].to(policy.device), clip)
+            losses.append(loss)
             grad_norms.append(gnorm)
             if step % log_every == 0 or step == steps - 1:
-                metrics = {"pretrain/loss": losses[-1], "pretrain/grad_norm": gnorm, "pretrain/lr": cur_lr}
-                log.write(json.dumps({"step": step, **metrics}) + "\n")
-                if writer is not None:
-                    for key, value in metrics.items():
-                        writer.add_scalar(key, value, step)
-                bar.set_postfix(loss=f"{losses[-1]:.4f}")
+                _log_step(log, writer, step, {"pretrain/loss": loss, "pretrain/grad_norm": gnorm,
+                                              "pretrain/lr": cur_lr})
+                bar.set_postfix(loss=f"{loss:.4f}")
     if writer is not None:
         writer.close()
     policy.eval()
@@ -196,6 +178,48 @@ def train_policy(
         normalizer_info=info,
         log_path=log_path,
     )
+
+
+def _task_rows(policy: FlowMatchingPolicy, task_ids: ArrayLike | None, n: int) -> torch.Tensor | None:
+    """``(N,)`` task indices of the rows (``None`` for a single-task policy); an unbound generalist
+    needs them."""
+    c = policy.config
+    if task_ids is None and not (c.is_generalist and c.task is None):
+        return None
+    if task_ids is None:
+        raise ValueError("an unbound generalist trains on several tasks: pass task_ids (N,)")
+    return policy.task_ids(torch.as_tensor(np.asarray(task_ids)), n).cpu()
+
+
+def _open_log(log_dir: str | Path | None, *, tensorboard: bool) -> tuple[Path | None, Any]:
+    """``(log_dir/metrics.jsonl, TensorBoard writer or None)``; ``(None, None)`` without a log dir."""
+    if log_dir is None:
+        return None, None
+    Path(log_dir).mkdir(parents=True, exist_ok=True)
+    writer = None
+    if tensorboard:
+        from torch.utils.tensorboard import SummaryWriter
+
+        writer = SummaryWriter(str(log_dir))
+    return Path(log_dir) / "metrics.jsonl", writer
+
+
+def _step(policy: FlowMatchingPolicy, opt: torch.optim.Optimizer, obs: dict[str, torch.Tensor],
+          actions: torch.Tensor, clip: float) -> tuple[float, float]:
+    """One AdamW step on the flow-matching loss with gradient clipping: ``(loss, grad norm)``."""
+    loss = policy.loss(obs, actions)
+    opt.zero_grad(set_to_none=True)
+    loss.backward()
+    gnorm = float(torch.nn.utils.clip_grad_norm_(policy.parameters(), clip))
+    opt.step()
+    return float(loss.detach()), gnorm
+
+
+def _log_step(log: Any, writer: Any, step: int, metrics: dict[str, float]) -> None:
+    log.write(json.dumps({"step": step, **metrics}) + "\n")
+    if writer is not None:
+        for key, value in metrics.items():
+            writer.add_scalar(key, value, step)
 
 
 class _NullFile:
