@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -163,6 +164,13 @@ def table2_data(plan: Plan, out: Path) -> dict[str, dict[str, dict[str, Stat]]]:
     return data
 
 
+def _check(name: str, description: str, value: float | None, threshold: str,
+           ok: Callable[[float], bool]) -> dict[str, Any]:
+    """One target: ``met`` is ``ok(value)``, or None when the value is missing."""
+    return {"name": name, "description": description, "value": value, "threshold": threshold,
+            "met": None if value is None else bool(ok(value))}
+
+
 def check_targets(t1: dict[str, Any], preset: ExperimentPreset) -> dict[str, Any]:
     """The issue's headline targets, computed from Table 1's numbers (``met`` is None when the
     runs needed are missing)."""
@@ -185,65 +193,24 @@ def check_targets(t1: dict[str, Any], preset: ExperimentPreset) -> dict[str, Any
         return None if a is None or b is None else a - b
 
     lo, hi = tg.initial_range
-    init = avg("initial")
-    checks = [
-        {
-            "name": "initial_in_range",
-            "description": f"initial policy average Overall in [{lo:.2f}, {hi:.2f}]",
-            "value": init,
-            "threshold": f"[{lo:.2f}, {hi:.2f}]",
-            "met": None if init is None else bool(lo <= init <= hi),
-        },
-        {
-            "name": "unisteer_overall",
-            "description": "UniSteer average Overall success",
-            "value": avg("unisteer"),
-            "threshold": f">= {tg.unisteer_overall:.2f}",
-            "met": None if avg("unisteer") is None else bool(avg("unisteer") >= tg.unisteer_overall),
-        },
-    ]
-    for base in ("dsrl", "dagger"):
-        d = diff(avg("unisteer"), avg(base))
-        checks.append(
-            {
-                "name": f"unisteer_minus_{base}",
-                "description": f"UniSteer minus {tb.METHOD_NAMES[base]} (average Overall)",
-                "value": d,
-                "threshold": f">= {tg.margin_over_baselines:.2f}",
-                "met": None if d is None else bool(d >= tg.margin_over_baselines),
-            }
-        )
     u_php, d_php = php("unisteer"), php("dagger")
-    checks.append(
-        {
-            "name": "pure_human_per_round",
-            "description": "UniSteer pure-human trajectories per round"
-            + ("" if d_php is None else f" (DAgger: {d_php:.2f})"),
-            "value": u_php,
-            "threshold": f"<= {tg.pure_human_per_round:g}",
-            "met": None if u_php is None else bool(u_php <= tg.pure_human_per_round),
-        }
-    )
-    d = diff(avg("unisteer"), avg(ZERO))
-    checks.append(
-        {
-            "name": "unisteer_minus_zero_noise",
-            "description": "UniSteer minus the learning-free base policy at z = 0 (average Overall)",
-            "value": d,
-            "threshold": "> 0",
-            "met": None if d is None else bool(d > 0),
-        }
-    )
-    d = diff(ood_mean("unisteer"), ood_mean("dsrl"))
-    checks.append(
-        {
-            "name": "ood_above_dsrl",
-            "description": "UniSteer minus DSRL, mean OOD over the position-based tasks",
-            "value": d,
-            "threshold": f">= {tg.ood_margin:.2f}",
-            "met": None if d is None else bool(d >= tg.ood_margin),
-        }
-    )
+    checks = [
+        _check("initial_in_range", f"initial policy average Overall in [{lo:.2f}, {hi:.2f}]", avg("initial"),
+               f"[{lo:.2f}, {hi:.2f}]", lambda v: lo <= v <= hi),
+        _check("unisteer_overall", "UniSteer average Overall success", avg("unisteer"),
+               f">= {tg.unisteer_overall:.2f}", lambda v: v >= tg.unisteer_overall),
+        *(_check(f"unisteer_minus_{base}", f"UniSteer minus {tb.METHOD_NAMES[base]} (average Overall)",
+                 diff(avg("unisteer"), avg(base)), f">= {tg.margin_over_baselines:.2f}",
+                 lambda v: v >= tg.margin_over_baselines) for base in ("dsrl", "dagger")),
+        _check("pure_human_per_round", "UniSteer pure-human trajectories per round"
+               + ("" if d_php is None else f" (DAgger: {d_php:.2f})"), u_php,
+               f"<= {tg.pure_human_per_round:g}", lambda v: v <= tg.pure_human_per_round),
+        _check("unisteer_minus_zero_noise", "UniSteer minus the learning-free base policy at z = 0 "
+               "(average Overall)", diff(avg("unisteer"), avg(ZERO)), "> 0", lambda v: v > 0),
+        _check("ood_above_dsrl", "UniSteer minus DSRL, mean OOD over the position-based tasks",
+               diff(ood_mean("unisteer"), ood_mean("dsrl")), f">= {tg.ood_margin:.2f}",
+               lambda v: v >= tg.ood_margin),
+    ]
     met = [c["met"] for c in checks]
     return {"checks": checks, "all_met": None if None in met else all(met)}
 
@@ -326,38 +293,27 @@ def runtime(out: Path) -> dict[str, Any]:
     }
 
 
-def build_report(plan: Plan, out: Path, results: Path, *, command: str = "") -> dict[str, Any]:
-    """Write the results folder (module docstring) for the runs under ``out``; returns summary.json."""
-    out, results = Path(out), Path(results)
-    results.mkdir(parents=True, exist_ok=True)
-    preset = plan.preset
-    n = len(preset.seeds)
-    sections = [f"# Paper reproduction: preset `{preset.name}`", ""]
-    if command:
-        sections += ["Command:", "", "```", command, "```", ""]
-    sections += [
-        "## Interaction budget (the same for every method)",
-        "",
-        tb.budget_table(preset.budget_table()),
-        "",
-    ]
-    extra: dict[str, Any] = {"preset": preset.name, "command": command, "runtime": runtime(out)}
-    files: dict[int, str] = {}
-    t1 = table1_data(plan, out) if (1 in preset.tables or 3 in preset.tables) else None
-    if 1 in preset.tables and t1 is not None:
-        files[1] = tb.table1(t1, n)
-        fig_a = plot_composition(
-            {m: [r for runs in t1["runs"][m].values() for r in runs] for m in t1["methods"]},
-            results / "figure3a_composition.png",
-        )
-        fig_b = plot_success_curves(t1["runs"], results / "figure3b_success.png")
-        human = {m: effort_per_round([r for rs in t1["runs"][m].values() for r in rs]) for m in t1["methods"]}
-        (results / "figure3.json").write_text(
-            json.dumps({"composition": fig_a, "success": fig_b, "human_per_round": human})
-        )
-        diag = {t: {m: diagnostics_stats(t1["runs"][m][t]) for m in t1["methods"]} for t in t1["tasks"]}
-        files[DIAGNOSTICS] = tb.diagnostics_table(diag, n)
-        extra["diagnostics"] = _stat_tree(diag)
+def _report_table1(t1: dict[str, Any], n: int, results: Path, files: dict[int, str],
+                   extra: dict[str, Any]) -> None:
+    """Table 1, Figure 3 (composition, success curves, the human's effort) and the diagnostics."""
+    files[1] = tb.table1(t1, n)
+    fig_a = plot_composition(
+        {m: [r for runs in t1["runs"][m].values() for r in runs] for m in t1["methods"]},
+        results / "figure3a_composition.png",
+    )
+    fig_b = plot_success_curves(t1["runs"], results / "figure3b_success.png")
+    human = {m: effort_per_round([r for rs in t1["runs"][m].values() for r in rs]) for m in t1["methods"]}
+    (results / "figure3.json").write_text(json.dumps({"composition": fig_a, "success": fig_b,
+                                                      "human_per_round": human}))
+    diag = {t: {m: diagnostics_stats(t1["runs"][m][t]) for m in t1["methods"]} for t in t1["tasks"]}
+    files[DIAGNOSTICS] = tb.diagnostics_table(diag, n)
+    extra["diagnostics"] = _stat_tree(diag)
+
+
+def _report_tables_2_to_4(plan: Plan, out: Path, t1: dict[str, Any] | None, results: Path,
+                          files: dict[int, str], extra: dict[str, Any]) -> None:
+    """Tables 2 (supervision), 3 (inversion of the Table 1 UniSteer runs' corrections), 4 (schedules)."""
+    preset, n = plan.preset, len(plan.preset.seeds)
     if 2 in preset.tables:
         t2 = table2_data(plan, out)
         files[2] = tb.table2(t2, n)
@@ -372,8 +328,10 @@ def build_report(plan: Plan, out: Path, results: Path, *, command: str = "") -> 
         t4 = ablation_success(plan, out, 4)
         files[4] = tb.table4(t4, n)
         extra["table4"] = _stat_tree(t4["success"])
-    headline = t1["headline"] if t1 is not None else "mode"
-    titles = {
+
+
+def _table_titles(headline: str) -> dict[int, str]:
+    return {
         1: f"Table 1: success after adaptation (%, mean ± std over seeds; (+d) vs the initial policy; "
         f"[95% Wilson interval of the trials pooled over seeds]; headline mode: `{headline}`)",
         2: "Table 2: action-to-noise supervision strategies (UniSteer)",
@@ -381,36 +339,54 @@ def build_report(plan: Plan, out: Path, results: Path, *, command: str = "") -> 
         4: "Table 4: training schedules (UniSteer, success %)",
         DIAGNOSTICS: "Learning diagnostics of the Table 1 runs (not in the paper; see docs/experiments.md)",
     }
+
+
+def _write_table_files(files: dict[int, str], titles: dict[int, str], results: Path) -> list[str]:
+    """One Markdown file per table; returns their sections for ``tables.md`` (Figure 3 after Table 1)."""
+    sections: list[str] = []
     for i, body in sorted(files.items()):
         name = "diagnostics.md" if i == DIAGNOSTICS else f"table{i}.md"
         (results / name).write_text(f"## {titles[i]}\n\n{body}\n")
         sections += [f"## {titles[i]}", "", body, ""]
         if i == 1:
-            sections += [
-                "![Figure 3a](figure3a_composition.png)",
-                "",
-                "![Figure 3b](figure3b_success.png)",
-                "",
-            ]
-    summary = None
+            sections += ["![Figure 3a](figure3a_composition.png)", "",
+                         "![Figure 3b](figure3b_success.png)", ""]
+    return sections
+
+
+def _runtime_lines(rt: dict[str, Any]) -> list[str]:
+    lines = []
+    if rt["failed"]:
+        lines += ["## Failed runs (not in the tables above; retried by `--resume`)", ""]
+        lines += [f"- `{d}`: {err}" for d, err in sorted(rt["failed"].items())] + [""]
+    total = rt["wall_seconds_total"] / 60
+    return lines + [f"Runs executed: {rt['runs_executed']}, total run wall time {total:.1f} min.", ""]
+
+
+def build_report(plan: Plan, out: Path, results: Path, *, command: str = "") -> dict[str, Any]:
+    """Write the results folder (module docstring) for the runs under ``out``; returns summary.json."""
+    out, results = Path(out), Path(results)
+    results.mkdir(parents=True, exist_ok=True)
+    preset = plan.preset
+    sections = [f"# Paper reproduction: preset `{preset.name}`", ""]
+    if command:
+        sections += ["Command:", "", "```", command, "```", ""]
+    sections += ["## Interaction budget (the same for every method)", "",
+                 tb.budget_table(preset.budget_table()), ""]
+    extra: dict[str, Any] = {"preset": preset.name, "command": command, "runtime": runtime(out)}
+    files: dict[int, str] = {}
+    t1 = table1_data(plan, out) if (1 in preset.tables or 3 in preset.tables) else None
+    if 1 in preset.tables and t1 is not None:
+        _report_table1(t1, len(preset.seeds), results, files, extra)
+    _report_tables_2_to_4(plan, out, t1, results, files, extra)
+    headline = t1["headline"] if t1 is not None else "mode"
+    sections += _write_table_files(files, _table_titles(headline), results)
+    summary = extra
     if t1 is not None:
         summary = build_summary(t1, preset, extra)
-        sections += [
-            "## Targets (computed from the runs above)",
-            "",
-            tb.targets_table(summary["targets"]),
-            "",
-        ]
-    else:
-        summary = extra
-    rt = extra["runtime"]
-    if rt["failed"]:
-        sections += ["## Failed runs (not in the tables above; retried by `--resume`)", ""]
-        sections += [f"- `{d}`: {err}" for d, err in sorted(rt["failed"].items())] + [""]
-    sections += [
-        f"Runs executed: {rt['runs_executed']}, total run wall time {rt['wall_seconds_total'] / 60:.1f} min.",
-        "",
-    ]
+        sections += ["## Targets (computed from the runs above)", "",
+                     tb.targets_table(summary["targets"]), ""]
+    sections += _runtime_lines(extra["runtime"])
     (results / "tables.md").write_text("\n".join(sections))
     (results / "summary.json").write_text(json.dumps(summary, indent=2))
     _copy_raw(plan, out, results)
