@@ -280,87 +280,55 @@ def md_table(headers: list[str], rows: list[list[Any]]) -> str:
     return "\n".join(out)
 
 
+MAIN_COLUMNS: list[tuple[str, Any]] = [
+    ("policy", lambda r: r["policy"]),
+    ("regime", lambda r: r["regime"]),
+    ("solver", lambda r: r["method"]),
+    ("M", lambda r: r["M"]),
+    ("batch", lambda r: r["batch"]),
+    ("NFE/sample", lambda r: f"{r['nfe_per_sample']:.0f}"),
+    ("ms/sample", lambda r: f"{1e3 * r['seconds_per_sample']:.3f}"),
+    ("mean MSE", lambda r: f"{r['mse_mean']:.2e}"),
+    ("median MSE", lambda r: f"{r['mse_median']:.2e}"),
+    ("P90 MSE", lambda r: f"{r['mse_p90']:.2e}"),
+    ("noise RMS", lambda r: f"{r['noise_rms']:.2f}"),
+    ("frac abs(z)>2.5", lambda r: f"{r['frac_beyond_2.5']:.3f}"),
+    ("converged", lambda r: f"{r['converged']:.2f}"),
+]
+STIFF_COLUMNS: list[tuple[str, Any]] = [
+    ("policy", lambda r: r["policy"]),
+    ("s", lambda r: f"{r['scale']:g}"),
+    ("M", lambda r: r["M"]),
+    ("max contraction", lambda r: f"{r['max_observed_contraction']:.2f}"),
+    ("FP converged", lambda r: f"{r['fp_converged']:.2f}"),
+    ("AA converged", lambda r: f"{r['aa_converged']:.2f}"),
+    ("FP median MSE", lambda r: f"{r['fp_mse_median']:.2e}"),
+    ("AA median MSE", lambda r: f"{r['aa_mse_median']:.2e}"),
+    ("AA worse & labelled converged", lambda r: r["aa_worse_but_labelled_converged"]),
+    ("AA converged with MSE > 1e-6", lambda r: r["aa_converged_with_mse_above_1e-6"]),
+]
+"""The columns of the two tables: header and cell of a row."""
+
+
+def columns_table(columns: list[tuple[str, Any]], rows: list[dict[str, Any]]) -> str:
+    return md_table([h for h, _ in columns], [[cell(r) for _, cell in columns] for r in rows])
+
+
 def to_markdown(result: dict[str, Any]) -> str:
     """The benchmark as Markdown tables."""
-    main = md_table(
-        [
-            "policy",
-            "regime",
-            "solver",
-            "M",
-            "batch",
-            "NFE/sample",
-            "ms/sample",
-            "mean MSE",
-            "median MSE",
-            "P90 MSE",
-            "noise RMS",
-            "frac abs(z)>2.5",
-            "converged",
-        ],
-        [
-            [
-                r["policy"],
-                r["regime"],
-                r["method"],
-                r["M"],
-                r["batch"],
-                f"{r['nfe_per_sample']:.0f}",
-                f"{1e3 * r['seconds_per_sample']:.3f}",
-                f"{r['mse_mean']:.2e}",
-                f"{r['mse_median']:.2e}",
-                f"{r['mse_p90']:.2e}",
-                f"{r['noise_rms']:.2f}",
-                f"{r['frac_beyond_2.5']:.3f}",
-                f"{r['converged']:.2f}",
-            ]
-            for r in result["rows"]
-        ],
-    )
-    stiff = md_table(
-        [
-            "policy",
-            "s",
-            "M",
-            "max contraction",
-            "FP converged",
-            "AA converged",
-            "FP median MSE",
-            "AA median MSE",
-            "AA worse & labelled converged",
-            "AA converged with MSE > 1e-6",
-        ],
-        [
-            [
-                r["policy"],
-                f"{r['scale']:g}",
-                r["M"],
-                f"{r['max_observed_contraction']:.2f}",
-                f"{r['fp_converged']:.2f}",
-                f"{r['aa_converged']:.2f}",
-                f"{r['fp_mse_median']:.2e}",
-                f"{r['aa_mse_median']:.2e}",
-                r["aa_worse_but_labelled_converged"],
-                r["aa_converged_with_mse_above_1e-6"],
-            ]
-            for r in result["stiff"]
-        ],
-    )
-    return "\n".join(
-        [
-            main,
-            "",
-            "Stiffened field `s * v` (safeguard check; in-range targets of that field):",
-            "",
-            stiff,
-            "",
-            "Targets (per policy preset):",
-            "",
-            "```json",
-            json.dumps(result["targets"], indent=2),
-            "```",
-        ]
-    )
+    return "\n".join([
+        columns_table(MAIN_COLUMNS, result["rows"]),
+        "",
+        "Stiffened field `s * v` (safeguard check; in-range targets of that field):",
+        "",
+        columns_table(STIFF_COLUMNS, result["stiff"]),
+        "",
+        "Targets (per policy preset):",
+        "",
+        "```json",
+        json.dumps(result["targets"], indent=2),
+        "```",
+    ])
 
 
 def main() -> int:

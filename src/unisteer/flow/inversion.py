@@ -350,6 +350,28 @@ def _invert_optimize(
     return z.detach(), nfe, curve
 
 
+def _judge(
+    decoder: FlowDecoder,
+    noise: torch.Tensor,
+    actions: torch.Tensor,
+    cond: Any,
+    conv_tol: float,
+    stepwise: tuple[torch.Tensor, torch.Tensor] | None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(recon_mse (B,), converged (B,))`` of a solve (the module docstring's rule). ``stepwise``:
+    ``(solved, step_contraction)`` of a stepwise solver; ``None`` for ``optimize``, judged on the
+    decoded reconstruction alone."""
+    with torch.no_grad():
+        recon_mse = (decoder.decode(noise, cond) - actions).pow(2).flatten(1).mean(1)
+        finite = torch.isfinite(noise).flatten(1).all(1) & torch.isfinite(recon_mse)
+        if stepwise is None:
+            scale = 1 + actions.flatten(1).pow(2).mean(1).sqrt()
+            return recon_mse, finite & (recon_mse.sqrt() <= conv_tol * scale)
+        solved, contraction = stepwise
+        contracts = ~(contraction >= 1.0).any(1)  # NaN (unmeasured) counts as contracting
+        return recon_mse, finite & solved & contracts
+
+
 def invert(
     decoder: FlowDecoder,
     actions: torch.Tensor,
@@ -411,16 +433,8 @@ def invert(
             )
         noise, residuals, contraction, nfe, solved = (o.clone() for o in outs)
     seconds = time.perf_counter() - start
-    with torch.no_grad():
-        recon = decoder.decode(noise, cond)
-        recon_mse = (recon - actions).pow(2).flatten(1).mean(1)
-        finite = torch.isfinite(noise).flatten(1).all(1) & torch.isfinite(recon_mse)
-        if method == "optimize":
-            scale = 1 + actions.flatten(1).pow(2).mean(1).sqrt()
-            converged = finite & (recon_mse.sqrt() <= conv_tol * scale)
-        else:
-            contracts = ~(contraction >= 1.0).any(1)  # NaN (unmeasured) counts as contracting
-            converged = finite & solved & contracts
+    recon_mse, converged = _judge(decoder, noise, actions, cond, conv_tol,
+                                  None if method == "optimize" else (solved, contraction))
     return InversionResult(
         noise=noise,
         recon_mse=recon_mse,
