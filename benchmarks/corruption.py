@@ -71,22 +71,22 @@ def torn_journal_tail(d: Path) -> str:
     return "demo_buffer.journal: a torn 44-byte record after the checkpoint (a kill inside an append)"
 
 
-def scramble_journal(d: Path) -> str:
-    p = d / "demo_buffer.journal"
+def _scramble(d: Path, name: str, n: int, seed: int) -> str:
+    """Overwrite ``n`` bytes in the middle of ``d/name`` with random ones."""
+    p = d / name
     raw = bytearray(p.read_bytes())
     mid = len(raw) // 2
-    raw[mid : mid + 100] = np.random.default_rng(0).integers(0, 256, 100, dtype=np.uint8).tobytes()
+    raw[mid : mid + n] = np.random.default_rng(seed).integers(0, 256, n, dtype=np.uint8).tobytes()
     p.write_bytes(bytes(raw))
-    return f"demo_buffer.journal: 100 random bytes at byte {mid} of {len(raw)}"
+    return f"{name}: {n} random bytes at byte {mid} of {len(raw)}"
+
+
+def scramble_journal(d: Path) -> str:
+    return _scramble(d, "demo_buffer.journal", 100, seed=0)
 
 
 def scramble_metrics(d: Path) -> str:
-    p = d / "metrics.jsonl"
-    raw = bytearray(p.read_bytes())
-    mid = len(raw) // 2
-    raw[mid : mid + 20] = np.random.default_rng(1).integers(0, 256, 20, dtype=np.uint8).tobytes()
-    p.write_bytes(bytes(raw))
-    return f"metrics.jsonl: 20 random bytes at byte {mid} of {len(raw)}"
+    return _scramble(d, "metrics.jsonl", 20, seed=1)
 
 
 def half_checkpoint(d: Path) -> str:
