@@ -52,9 +52,12 @@ class RunDirError(ValueError):
 
 
 def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    """Write ``text`` to ``path`` through a temporary file (fsync'ed) and a rename."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
+    with open(tmp, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
     os.replace(tmp, path)
 
 
@@ -527,7 +530,7 @@ class RunBase:
             "policy_frozen": after == self.fingerprint,
             "resumes": self._resume_summary(),
         }
-        (self.run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+        write_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2))
         return summary
 
     def _resume_summary(self) -> dict[str, int]:
