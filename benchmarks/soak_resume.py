@@ -59,28 +59,49 @@ def run_to_end(cmd: list[str], log: Path, timeout: float) -> float:
     return time.perf_counter() - start
 
 
+def _checkpoint_stamp(run_dir: Path) -> int | None:
+    path = run_dir / "checkpoint.pt"
+    return path.stat().st_mtime_ns if path.exists() else None
+
+
 def killed_run(cmd: list[str], log: Path, *, kills: int, min_delay: float, max_delay: float, seed: int,
-               timeout: float) -> list[dict[str, Any]]:
+               timeout: float, run_dir: Path | None = None, after_checkpoint: float = 0.0,
+               round_delay: float = 0.0) -> list[dict[str, Any]]:
     """Start ``cmd``, SIGKILL it after a random delay, ``kills`` times (a piece that finishes
-    before its kill ends the loop), then resume it to the end. Returns one record per piece."""
+    before its kill ends the loop), then resume it to the end. Returns one record per piece.
+
+    A kill's delay is uniform in ``[min_delay, max_delay]`` from the piece's start; with
+    probability ``after_checkpoint`` (drawn per piece; needs ``run_dir``) it is instead uniform in
+    ``[0, round_delay]`` from the piece's first new checkpoint, so that it lands inside a later
+    round of the run (replay, acting, learning, evaluating, appending, checkpointing) rather than in
+    the start-up a short delay reaches."""
     rng = np.random.default_rng(seed)
     pieces = []
     for _ in range(kills):
-        delay = float(rng.uniform(min_delay, max_delay))
+        late = run_dir is not None and bool(rng.random() < after_checkpoint)
+        delay = float(rng.uniform(0.0, round_delay) if late else rng.uniform(min_delay, max_delay))
         with log.open("ab") as f:
+            stamp = _checkpoint_stamp(run_dir) if late else None
             proc = subprocess.Popen(cmd, stdout=f, stderr=f)
+            start = time.monotonic()
+            while late and proc.poll() is None and _checkpoint_stamp(run_dir) == stamp:
+                if time.monotonic() - start > timeout:
+                    proc.kill()
+                    raise RuntimeError(f"no checkpoint in {timeout:.0f} s; see {log}")
+                time.sleep(0.02)
             try:
                 rc = proc.wait(timeout=delay)
-                pieces.append({"delay_s": delay, "killed": False, "returncode": rc})
+                pieces.append({"delay_s": delay, "after_checkpoint": late, "killed": False, "returncode": rc})
                 if rc != 0:
                     raise RuntimeError(f"a piece exited with {rc}; see {log}")
                 return pieces
             except subprocess.TimeoutExpired:
                 proc.send_signal(signal.SIGKILL)
                 proc.wait()
-                pieces.append({"delay_s": delay, "killed": True, "returncode": proc.returncode})
+                pieces.append({"delay_s": delay, "after_checkpoint": late, "killed": True,
+                               "returncode": proc.returncode})
     run_to_end(cmd, log, timeout)
-    pieces.append({"delay_s": None, "killed": False, "returncode": 0})
+    pieces.append({"delay_s": None, "after_checkpoint": False, "killed": False, "returncode": 0})
     return pieces
 
 
@@ -154,32 +175,40 @@ def compare(straight: Path, killed: Path) -> dict[str, Any]:
 
 def soak(work: Path, runs: Path, *, kills: int, budget: int, method: str = "unisteer", seed: int = 0,
          min_delay: float = 1.0, max_delay: float | None = None, kill_seed: int = 0,
-         sets: tuple[str, ...] = SMALL, timeout: float = 1800.0) -> dict[str, Any]:
+         sets: tuple[str, ...] = SMALL, timeout: float = 1800.0, after_checkpoint: float = 0.5,
+         round_delay: float | None = None) -> dict[str, Any]:
     """Straight run, then the killed run, then :func:`compare`. ``max_delay`` defaults to the
     straight run's process overhead (start-up and finish: its wall time minus the run's own clock)
     plus 1.5x its longest stretch between two checkpoints (the first includes the base policy's
-    evaluation), so that a piece can get past any checkpoint and the kills spread over the run."""
+    evaluation), so that a piece can get past any checkpoint and the kills spread over the run;
+    ``round_delay`` (the delay of a kill after a checkpoint, ``after_checkpoint`` of them) to 1.5x
+    the median stretch between two checkpoints."""
     work.mkdir(parents=True, exist_ok=True)
     log = work / "soak.log"
     straight, killed = work / "straight", work / "killed"
     straight_s = run_to_end(adapt_command(straight, runs, budget=budget, method=method, seed=seed, sets=sets),
                             log, timeout)
     rounds = json.loads((straight / "summary.json").read_text())["rounds"]
+    walls = [r["wall_seconds"] for r in all_metrics(straight) if r["kind"] == "round"]
+    stretches = [b - a for a, b in zip([0.0, *walls], walls, strict=False)]
     if max_delay is None:
-        walls = [r["wall_seconds"] for r in all_metrics(straight) if r["kind"] == "round"]
-        longest = max(b - a for a, b in zip([0.0, *walls], walls, strict=False))
         overhead = max(0.0, straight_s - all_metrics(straight)[-1]["wall_seconds"])
-        max_delay = overhead + 1.5 * longest
+        max_delay = overhead + 1.5 * max(stretches)
+    if round_delay is None:
+        round_delay = 1.5 * float(np.median(stretches))
     start = time.perf_counter()
     pieces = killed_run(adapt_command(killed, runs, budget=budget, method=method, seed=seed, sets=sets), log,
                         kills=kills, min_delay=min_delay, max_delay=max_delay, seed=kill_seed,
-                        timeout=timeout)
+                        timeout=timeout, run_dir=killed, after_checkpoint=after_checkpoint,
+                        round_delay=round_delay)
     return {
         "command": " ".join(["unisteer", *adapt_command(Path("OUT"), Path("runs"), budget=budget,
                                                         method=method, seed=seed, sets=sets)[3:]]),
         "kills": sum(p["killed"] for p in pieces),
         "pieces": pieces,
         "delay_range_s": [min_delay, max_delay],
+        "after_checkpoint_fraction": after_checkpoint,
+        "round_delay_s": round_delay,
         "straight_seconds": straight_s,
         "killed_seconds": time.perf_counter() - start,
         "rounds": rounds,
@@ -198,6 +227,7 @@ def _git_commit() -> str | None:
 def to_markdown(res: dict[str, Any]) -> str:
     """A short results page of one soak (the JSON has every piece)."""
     m, rs, rm = res["machine"], res["resume_summary"], res["resume_metric_records"]
+    late = sum(bool(p.get("after_checkpoint")) and p["killed"] for p in res["pieces"])
     ok = res["lost"] == 0 and res["duplicated"] == 0 and res["metrics_identical"]
     return "\n".join([
         "# Resume soak: SIGKILL at random moments, resume, compare with a straight run",
@@ -207,9 +237,11 @@ def to_markdown(res: dict[str, Any]) -> str:
         f"Machine: {m['cpu']}, {m['logical_cpus']} logical CPUs ({m['note']}), {m['platform']}, "
         f"torch {m['torch']}, 1 thread.",
         "",
-        f"{res['kills']} SIGKILLs, each after a delay drawn uniformly from "
-        f"{res['delay_range_s'][0]:g}-{res['delay_range_s'][1]:.1f} s (it lands while starting, acting, "
-        f"learning, evaluating, appending or checkpointing); {res['rounds']} rounds.",
+        f"{res['kills']} SIGKILLs ({late} of them timed from the piece's first new checkpoint, after "
+        f"0-{res.get('round_delay_s') or 0:.1f} s; the others after "
+        f"{res['delay_range_s'][0]:g}-{res['delay_range_s'][1]:.1f} s from its start): a kill lands "
+        f"while starting, replaying, acting, learning, evaluating, appending or checkpointing; "
+        f"{res['rounds']} rounds.",
         "",
         "| | straight | killed and resumed |",
         "|---|---|---|",
@@ -242,6 +274,8 @@ def main() -> int:
     p.add_argument("--kill-seed", type=int, default=0)
     p.add_argument("--min-delay", type=float, default=1.0)
     p.add_argument("--max-delay", type=float, default=None)
+    p.add_argument("--after-checkpoint", type=float, default=0.5,
+                   help="fraction of the kills timed from a piece's first new checkpoint")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="cache of demos and base policies")
     p.add_argument("--work", type=Path, default=Path("runs/bench/soak_resume"))
     p.add_argument("--json", type=Path, default=Path("docs/results/soak_resume.json"))
@@ -252,7 +286,8 @@ def main() -> int:
         raise SystemExit(f"{args.work} is not empty; remove it or pass another --work")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     res = soak(args.work, args.runs, kills=args.kills, budget=args.budget, method=args.method,
-               seed=args.seed, min_delay=args.min_delay, max_delay=args.max_delay, kill_seed=args.kill_seed)
+               seed=args.seed, min_delay=args.min_delay, max_delay=args.max_delay, kill_seed=args.kill_seed,
+               after_checkpoint=args.after_checkpoint)
     from machine import machine_info  # beside this script
 
     res["machine"] = {**machine_info(threads=1), "note": "2 cores shared with another job"}
