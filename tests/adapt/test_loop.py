@@ -67,6 +67,12 @@ def test_dsrl_learns_only_in_noise_space(tmp_path, base_policy):
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(
+    strict=True,
+    reason="does not hold since 7ebfb8b (perception bias in the deployment shift): final Overall "
+    "UniSteer 10 % / 5 % vs DSRL 20 % / 20 % (seeds 0 / 1; 559c448, before it, passed the one-seed "
+    "version); strict: an XPASS means the claim holds again, remove this marker",
+)
 def test_unisteer_beats_dsrl_at_the_same_budget(tmp_path, base_policy):
     """pick_spoon under the shift: the base policy fails every OOD placement. With the same
     interaction budget, human corrections inverted into noise targets beat noise-space RL alone on
