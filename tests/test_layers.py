@@ -78,7 +78,7 @@ def test_no_upward_or_sideways_import(package):
     assert [b for f in files for b in bad_imports(f)] == []
 
 
-def test_the_check_catches_an_upward_import(tmp_path, monkeypatch):
+def test_the_check_catches_an_upward_import(monkeypatch):
     fake = ROOT / "flow" / "__probe__.py"  # not written: the walk is fed the source directly
     src = "def f():\n    from unisteer.policies import FlowMatchingPolicy\n"
     monkeypatch.setattr(Path, "read_text", lambda self, *a, **k: src if self == fake else "")
