@@ -19,6 +19,9 @@ SMALL = dict(
 )
 """Small rounds and a light learner (the defaults' 20 updates per chunk and the burst are tested in
 test_learner_settings.py), so these tests stay fast."""
+NO_EVAL = {**SMALL, "eval_every_rounds": 1000}
+"""SMALL without the evaluation after each round (only the base policy's at the start), for the
+tests that read no evaluation."""
 
 
 def _run(cfg, run_dir, policy, rounds=None, resume=False):
@@ -92,7 +95,7 @@ def test_unisteer_beats_dsrl_at_the_same_budget(tmp_path, base_policy):
 
 
 def test_corrections_land_in_both_buffers_and_invert_back(tmp_path, base_policy):
-    cfg = AdaptConfig(method="unisteer", total_env_steps=10_000, seed=1, **SMALL)
+    cfg = AdaptConfig(method="unisteer", total_env_steps=10_000, seed=1, **NO_EVAL)
     run = _run(cfg, tmp_path / "u", base_policy, rounds=1)
     rounds = read_metrics(tmp_path / "u", "round")
     human_chunks = rounds[0]["human/chunks"]
@@ -124,7 +127,7 @@ def test_corrections_land_in_both_buffers_and_invert_back(tmp_path, base_policy)
 
 
 def test_dsrl_never_asks_the_human(tmp_path, base_policy):
-    cfg = AdaptConfig(method="dsrl", total_env_steps=10_000, seed=0, **SMALL)
+    cfg = AdaptConfig(method="dsrl", total_env_steps=10_000, seed=0, **NO_EVAL)
     run = _run(cfg, tmp_path / "d", base_policy, rounds=1)
     assert run.human is None and len(run.demo_buffer) == 0
     assert read_metrics(tmp_path / "d", "round")[0]["human/chunks"] == 0
@@ -145,7 +148,7 @@ def test_schedule_order(tmp_path, base_policy, schedule, expected):
         schedule=schedule,
         sft_updates_per_chunk=1,
         total_env_steps=10_000,
-        **{**SMALL, "utd_ratio": 1},
+        **{**NO_EVAL, "utd_ratio": 1},
     )
     run = Adaptation(cfg, tmp_path / schedule, policy=base_policy, progress=False)
     calls: list[list[str]] = []
@@ -180,7 +183,7 @@ def test_resume_continues_with_the_same_metrics(tmp_path, base_policy):
 
 
 def test_a_killed_run_keeps_every_completed_correction(tmp_path, base_policy):
-    cfg = AdaptConfig(method="unisteer", total_env_steps=10_000, seed=3, **SMALL)
+    cfg = AdaptConfig(method="unisteer", total_env_steps=10_000, seed=3, **NO_EVAL)
     run = Adaptation(cfg, tmp_path / "k", policy=base_policy, progress=False)
     run.run(max_rounds=1)  # checkpoint after round 1
     # Round 2 is cut short after a few more corrections, before its checkpoint.
@@ -248,7 +251,7 @@ def test_dagger_fine_tunes_a_copy_on_pure_human_rounds(tmp_path, base_policy):
     from unisteer.adapt import DAgger
     from unisteer.adapt.run import policy_fingerprint
 
-    cfg = AdaptConfig(method="dagger", total_env_steps=10_000, dagger_steps_per_round=50, **SMALL)
+    cfg = AdaptConfig(method="dagger", total_env_steps=10_000, dagger_steps_per_round=50, **NO_EVAL)
     run = DAgger(cfg, tmp_path / "dg", policy=base_policy, progress=False)
     before = policy_fingerprint(run.learner)
     run.run(max_rounds=1)
@@ -268,7 +271,7 @@ def test_dagger_fine_tunes_a_copy_on_pure_human_rounds(tmp_path, base_policy):
 def test_direct_supervision_has_no_noise_targets(tmp_path, base_policy):
     from unisteer.adapt.loop import NO_INVERSION
 
-    cfg = AdaptConfig(method="unisteer", supervision="direct", total_env_steps=10_000, **SMALL)
+    cfg = AdaptConfig(method="unisteer", supervision="direct", total_env_steps=10_000, **NO_EVAL)
     run = _run(cfg, tmp_path / "direct", base_policy, rounds=1)
     rnd = read_metrics(tmp_path / "direct", "round")[0]
     assert rnd["human/chunks"] > 0 and len(run.demo_buffer) == rnd["human/chunks"]
