@@ -252,7 +252,8 @@ def to_markdown(res: dict[str, Any]) -> str:
         f"| wall seconds | {res['straight_seconds']:.0f} | {res['killed_seconds']:.0f} |",
         "",
         f"The resumes continued from the checkpoints of {len(set(res['resumed_from_rounds']))} different "
-        f"rounds (0 to {max(res['resumed_from_rounds'], default=0)}, of {res['rounds']}).",
+        f"rounds ({min(res['resumed_from_rounds'], default=0)} to "
+        f"{max(res['resumed_from_rounds'], default=0)}, of {res['rounds']}).",
         "",
         f"Resumes: {rs.get('resumes')} (a kill before the first checkpoint restarts the run); correction "
         f"records written after a checkpoint and set aside: {rs.get('set_aside')}, regenerated "
