@@ -42,6 +42,10 @@ def _command(args: argparse.Namespace) -> str:
         parts += ["--set", item]
     if args.jobs != 1:
         parts += ["--jobs", str(args.jobs)]
+    if args.backend != "local":
+        parts += ["--backend", args.backend]
+    if args.ray_address is not None:
+        parts += ["--ray-address", args.ray_address]
     parts += [f for f, on in (("--resume", args.resume), ("--only-report", args.only_report)) if on]
     return shlex.join(parts)
 
@@ -52,7 +56,7 @@ def run_paper(args: argparse.Namespace) -> int:
     from unisteer.experiments.presets import get_preset
     from unisteer.experiments.reference import ensure_zero_noise_reference
     from unisteer.experiments.report import build_report
-    from unisteer.experiments.runner import execute_plan
+    from unisteer.experiments.runner import ensure_base_policies, execute_plan
 
     torch.set_num_threads(1)
     params = {}
@@ -75,7 +79,14 @@ def run_paper(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     if not args.only_report:
         outcomes = execute_plan(
-            plan, out, runs_dir=args.runs, resume=args.resume, jobs=args.jobs, progress=not args.no_progress
+            plan,
+            out,
+            runs_dir=args.runs,
+            resume=args.resume,
+            jobs=args.jobs,
+            progress=not args.no_progress,
+            backend=args.backend,
+            ray_address=args.ray_address,
         )
         if 1 in preset.tables:
             ensure_zero_noise_reference(plan, out, args.runs, progress=not args.no_progress)
@@ -85,6 +96,8 @@ def run_paper(args: argparse.Namespace) -> int:
             f"runs: {counts['done']} executed, {counts['skipped']} skipped (finished), "
             f"{counts['failed']} failed, in {took:.0f} s"
         )
+    if 3 in preset.tables:  # Table 3 decodes with the base policies (a fresh clone has none cached)
+        ensure_base_policies(plan, args.runs, progress=not args.no_progress)
     summary = build_report(plan, out, results, command=_command(args))
     print((results / "tables.md").read_text())
     if "targets" in summary:
@@ -95,6 +108,7 @@ def run_paper(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from unisteer.experiments.backends import BACKENDS
     from unisteer.experiments.presets import PRESETS
 
     p = sub.add_parser("experiment", help="reproduce the paper's tables and figures")
@@ -108,6 +122,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--runs", type=Path, default=Path("runs"), help="cache of demos and base policies")
     a.add_argument("--resume", action="store_true", help="skip finished runs, continue interrupted ones")
     a.add_argument("--jobs", type=positive_int, default=1, help="parallel runs (1 = in-process)")
+    a.add_argument(
+        "--backend",
+        choices=BACKENDS,
+        default="local",
+        help="local: this machine (--jobs); ray: one Ray task per run (pip install -e '.[ray]')",
+    )
+    a.add_argument(
+        "--ray-address",
+        default=None,
+        help="with --backend ray: the cluster to join (auto, ray://host:10001; default a local instance)",
+    )
     a.add_argument("--tables", type=_ints, default=None, help="tables to run and report, e.g. 1,3")
     a.add_argument("--seeds", type=_ints, default=None, help="override the preset's seeds, e.g. 0,1,2")
     a.add_argument("--tasks", type=_names, default=None, help="override the preset's tasks, e.g. pick_spoon")

@@ -14,11 +14,8 @@ from __future__ import annotations
 import json
 import sys
 import time
-import traceback
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Any
 
@@ -26,10 +23,28 @@ import torch
 from tqdm.auto import tqdm
 
 from unisteer.adapt.config import AdaptConfig
+from unisteer.experiments.backends import Backend, JobResult, make_backend
 from unisteer.experiments.plan import Plan, RunSpec
 
 RUNNER_LOG = "runner.jsonl"
 ERROR_FILE = "runner_error.txt"
+CHECKPOINT = "checkpoint.pt"
+GITIGNORE = """\
+# Written by `unisteer experiment paper`: `git add <this folder>` takes only the small files a
+# finished run needs to count as finished in a fresh clone (config, summary, metrics, resume and
+# outcome records, the corrections Table 3 inverts, the preset, references, results). Checkpoints
+# (with their replay buffers), set-aside files and set-aside partial runs stay out.
+*
+!*/
+!.gitignore
+!*.json
+!*.jsonl
+!*.md
+!*.png
+!demo_buffer.journal
+!runner_error.txt
+*.partial-*/
+"""
 
 
 @dataclass
@@ -47,6 +62,13 @@ class RunOutcome:
 def is_finished(run_dir: Path) -> bool:
     """A run is finished when its ``summary.json`` exists."""
     return (Path(run_dir) / "summary.json").exists()
+
+
+def write_gitignore(out: Path) -> None:
+    """Write ``out/.gitignore`` (:data:`GITIGNORE`) unless the folder has one already."""
+    path = Path(out) / ".gitignore"
+    if not path.exists():
+        path.write_text(GITIGNORE)
 
 
 def _execute(config: dict[str, Any], run_dir: str, runs_dir: str, resume: bool, progress: bool) -> float:
@@ -99,19 +121,30 @@ Todo = list[tuple[RunSpec, Path, bool]]
 """Runs to execute: ``(spec, run_dir, resumed)``."""
 
 
-def _outcome(out: Path, spec: RunSpec, run_dir: Path, resumed: bool, seconds: float,
-             exc: BaseException | None) -> RunOutcome:
+def _outcome(out: Path, spec: RunSpec, run_dir: Path, resumed: bool, result: JobResult) -> RunOutcome:
     """Log one executed run (its traceback in ``ERROR_FILE`` if it failed) and return its outcome."""
-    error = None
-    if exc is not None:
-        error = f"{type(exc).__name__}: {exc}"
+    if result.error is not None:
         run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / ERROR_FILE).write_text("".join(traceback.format_exception(exc)))
-        print(f"run {spec.task}/{spec.label}/seed{spec.seed} FAILED: {error}", file=sys.stderr)
+        (run_dir / ERROR_FILE).write_text(result.traceback or result.error)
+        print(f"run {spec.task}/{spec.label}/seed{spec.seed} FAILED: {result.error}", file=sys.stderr)
     else:
         (run_dir / ERROR_FILE).unlink(missing_ok=True)
-    _log(out, spec, run_dir, seconds, resumed, error)
-    return RunOutcome(run_dir, "failed" if error else "done", seconds, error)
+    _log(out, spec, run_dir, result.seconds, resumed, result.error)
+    return RunOutcome(run_dir, "failed" if result.error else "done", result.seconds, result.error)
+
+
+def _set_aside_partial(run_dir: Path) -> Path | None:
+    """Move a run directory that holds a partial run but no ``checkpoint.pt`` (a clone of committed
+    run directories has no checkpoints) to ``<name>.partial-<i>`` beside it, so the run restarts
+    from the start in an empty directory; returns where it went (``None``: nothing to set aside,
+    the directory is empty or holds only a failure record)."""
+    if (run_dir / CHECKPOINT).exists() or not any(p.name != ERROR_FILE for p in run_dir.iterdir()):
+        return None
+    i = 1
+    while (aside := run_dir.with_name(f"{run_dir.name}.partial-{i}")).exists():
+        i += 1
+    run_dir.rename(aside)
+    return aside
 
 
 def _split(plan: Plan, out: Path, *, resume: bool) -> tuple[list[RunOutcome], Todo]:
@@ -128,45 +161,16 @@ def _split(plan: Plan, out: Path, *, resume: bool) -> tuple[list[RunOutcome], To
             )
         if is_finished(run_dir):
             skipped.append(RunOutcome(run_dir, "skipped"))
-        else:
-            todo.append((spec, run_dir, exists))
+            continue
+        if exists and (aside := _set_aside_partial(run_dir)) is not None:
+            print(
+                f"{run_dir.relative_to(out)}: a partial run without {CHECKPOINT} (as in a clone of "
+                f"committed runs); moved to {aside.name}, restarting it from the start",
+                file=sys.stderr,
+            )
+            exists = False
+        todo.append((spec, run_dir, exists))
     return skipped, todo
-
-
-def _run_in_process(todo: Todo, out: Path, runs_dir: Path, execute: Callable[..., float], bar: tqdm,
-                    progress: bool) -> list[RunOutcome]:
-    outcomes = []
-    for spec, run_dir, resumed in todo:
-        bar.set_postfix_str(f"{spec.task}/{spec.label}/seed{spec.seed}")
-        start = time.perf_counter()
-        try:
-            seconds = execute(spec.config.to_dict(), str(run_dir), str(runs_dir), resumed, progress)
-        except Exception as exc:  # recorded, reported and retried on --resume; the rest go on
-            outcomes.append(_outcome(out, spec, run_dir, resumed, time.perf_counter() - start, exc))
-        else:
-            outcomes.append(_outcome(out, spec, run_dir, resumed, seconds, None))
-        bar.update(1)
-    return outcomes
-
-
-def _run_in_pool(todo: Todo, out: Path, runs_dir: Path, execute: Callable[..., float], bar: tqdm,
-                 jobs: int) -> list[RunOutcome]:
-    outcomes = []
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=get_context("spawn")) as pool:
-        futures = {
-            pool.submit(execute, spec.config.to_dict(), str(run_dir), str(runs_dir), resumed, False):
-                (spec, run_dir, resumed)
-            for spec, run_dir, resumed in todo
-        }
-        for fut in as_completed(futures):
-            spec, run_dir, resumed = futures[fut]
-            try:
-                outcomes.append(_outcome(out, spec, run_dir, resumed, fut.result(), None))
-            except Exception as exc:  # as in the sequential case
-                outcomes.append(_outcome(out, spec, run_dir, resumed, 0.0, exc))
-            bar.set_postfix_str(f"{spec.task}/{spec.label}/seed{spec.seed}")
-            bar.update(1)
-    return outcomes
 
 
 def execute_plan(
@@ -178,32 +182,49 @@ def execute_plan(
     jobs: int = 1,
     progress: bool = True,
     execute: Callable[..., float] = _execute,
+    backend: str | Backend = "local",
+    ray_address: str | None = None,
 ) -> list[RunOutcome]:
     """Run every run of ``plan`` under ``out`` (see the module docstring).
 
     Args:
         resume: skip finished runs and continue interrupted ones; without it an existing run
             directory is an error (nothing is overwritten).
-        jobs: worker processes (1 = in-process, the run's own progress bar shown).
+        jobs: worker processes of the ``local`` backend (1 = in-process, the run's own progress bar
+            shown).
         execute: the function that performs one run (tests substitute a counting wrapper).
+        backend: ``"local"``, ``"ray"`` (see :mod:`unisteer.experiments.backends`) or a backend
+            object; every backend gives the same outcomes and records.
+        ray_address: the Ray cluster to join (``backend="ray"``; ``None`` starts a local instance).
 
     Raises:
         FileExistsError: a run directory exists and ``resume`` is False.
+        UserError: an unknown backend, or ``ray`` without Ray installed.
     """
     out = Path(out)
+    if isinstance(backend, str):
+        backend = make_backend(backend, jobs=jobs, address=ray_address)
     out.mkdir(parents=True, exist_ok=True)
     (out / "preset.json").write_text(plan.preset.to_json())
+    write_gitignore(out)
     outcomes, todo = _split(plan, out, resume=resume)
     if not todo:
         return outcomes
     ensure_base_policies(plan, runs_dir, progress=progress)
     bar = tqdm(total=len(plan.runs), initial=len(outcomes), desc="experiment runs", unit="run",
                disable=not progress)
+    # Absolute paths: a Ray worker may start in another directory, on another node.
+    runs_abs, in_process = str(Path(runs_dir).absolute()), backend.in_process
+    jobs_list = [
+        ((spec, run_dir, resumed),
+         (spec.config.to_dict(), str(run_dir.absolute()), runs_abs, resumed, progress and in_process))
+        for spec, run_dir, resumed in todo
+    ]
     try:
-        if jobs <= 1:
-            outcomes += _run_in_process(todo, out, runs_dir, execute, bar, progress)
-        else:
-            outcomes += _run_in_pool(todo, out, runs_dir, execute, bar, jobs)
+        for (spec, run_dir, resumed), result in backend.run(execute, jobs_list):
+            outcomes.append(_outcome(out, spec, run_dir, resumed, result))
+            bar.set_postfix_str(f"{spec.task}/{spec.label}/seed{spec.seed}")
+            bar.update(1)
     finally:
         bar.close()
     return outcomes
