@@ -204,7 +204,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         default=recipe.demo_speed_jitter,
         help="per-episode speed factor 1+U(-j,j)",
     )
-    p.add_argument("--force", action="store_true", help="retrain even if a checkpoint exists")
+    p.add_argument(
+        "--force", action="store_true",
+        help="retrain even if a checkpoint exists (a generalist base: the generalist too; ~20 min)",
+    )
     p.add_argument(
         "--obs-mode", choices=("state", "image"), default="state",
         help="state (object poses) or image (side + wrist cameras + proprio; its own checkpoint)",
