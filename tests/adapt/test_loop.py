@@ -175,11 +175,8 @@ def test_resume_continues_with_the_same_metrics(tmp_path, base_policy):
         return [{k: v for k, v in r.items() if k not in clock and "seconds" not in k} for r in rows]
 
     a, b = read_metrics(tmp_path / "straight"), read_metrics(tmp_path / "pieces")
-    resumes = [r for r in b if r["kind"] == "resume"]
-    b = [r for r in b if r["kind"] != "resume"]
-    assert len(a) == len(b) == 5  # base eval, then (round, eval) x 2
+    assert len(a) == len(b) == 5  # base eval, then (round, eval) x 2; no resume record: nothing moved
     assert strip(a) == strip(b)
-    assert len(resumes) == 1 and resumes[0]["round"] == 1 and resumes[0]["resume/torn_records"] == 0
 
 
 def test_a_killed_run_keeps_every_completed_correction(tmp_path, base_policy):

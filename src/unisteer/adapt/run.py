@@ -436,7 +436,9 @@ class RunBase:
                      **check.record(), "metrics_aside": metrics_aside}
             with (self.run_dir / "resume.jsonl").open("a") as f:
                 f.write(json.dumps(event) + "\n")
-            # the counters in metrics.jsonl too (kind "resume"; a straight run has none)
+        if metrics_aside or check.expected or check.torn_bytes:
+            # what was moved aside, counted in metrics.jsonl too (kind "resume"; a straight run, or
+            # a resume from a checkpoint with nothing written after it, has none)
             self._resume_event = {"round": state.round, "env_steps": state.env_steps,
                                   "resume/set_aside_records": len(check.expected),
                                   "resume/torn_bytes": check.torn_bytes,
