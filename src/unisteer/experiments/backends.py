@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from multiprocessing import get_context
 from typing import Any, Protocol
 
-from unisteer.errors import UserError
+from unisteer.errors import UserError, one_line
 
 BACKENDS = ("local", "ray")
 """Names for ``--backend``: ``local`` (in-process with ``--jobs 1``, else a process pool), ``ray``."""
@@ -113,14 +113,15 @@ def _import_ray() -> Any:
 class RayBackend:
     """Each run is one Ray task (1 CPU, no automatic retry) on the cluster at ``address``.
 
-    ``address=None`` connects to the Ray instance this process already started, else starts a local
-    one (``num_cpus``: its CPUs, default all); ``"auto"`` or ``"ray://host:10001"`` joins a running
-    cluster. As many runs execute at once as the cluster has CPUs. Every node must see the
-    experiment folder and the ``--runs`` cache at the same absolute paths (a shared filesystem) and
-    have this package installed. A task is never retried by Ray (``max_retries=0``): a run whose
-    worker or node dies is recorded as failed and continued from its checkpoint by the next
-    ``--resume``, like a run that raised. A Ray instance this backend started is shut down when
-    its jobs are done.
+    If this process has not initialised Ray, ``ray.init(address)`` does: ``None`` joins the cluster
+    at ``RAY_ADDRESS`` or the latest one started on this machine, else starts a local instance
+    (``num_cpus``: its CPUs, default all); ``"auto"`` or ``"ray://host:10001"`` joins a running
+    cluster; one that cannot be reached is a :class:`UserError`. As many runs execute at once as
+    the cluster has CPUs. Every node must see the experiment folder and the ``--runs`` cache at the
+    same absolute paths (a shared filesystem) and have this package installed. A task is never
+    retried by Ray (``max_retries=0``): a run whose worker or node dies is recorded as failed and
+    continued from its checkpoint by the next ``--resume``, like a run that raised. A Ray instance
+    this backend started is shut down when its jobs are done.
     """
 
     in_process = False
@@ -135,11 +136,15 @@ class RayBackend:
         started = False
         if not ray.is_initialized():
             local = self.address is None
-            ray.init(
-                address=self.address,
-                num_cpus=self.num_cpus if local else None,
-                include_dashboard=False if local else None,
-            )
+            try:
+                ray.init(
+                    address=self.address,
+                    num_cpus=self.num_cpus if local else None,
+                    include_dashboard=False if local else None,
+                )
+            except (ConnectionError, ValueError) as err:
+                msg = f"--backend ray: cannot join Ray at {self.address!r}: {one_line(err)}"
+                raise UserError(msg) from None
             started = True
         try:
             task = ray.remote(num_cpus=1, max_retries=0)(run_one)

@@ -1,12 +1,16 @@
-"""Executing a plan: sequential in-process by default, or a process pool (``jobs > 1``).
+"""Executing a plan: sequential in-process by default, a process pool (``jobs > 1``) or Ray
+(``backend="ray"``), all through :mod:`unisteer.experiments.backends`.
 
 Each run writes its own directory (see :mod:`unisteer.experiments.plan`). A run whose
-``summary.json`` exists is finished and skipped when resuming; a run directory without it was
-interrupted and continues from its checkpoint (``make_run(..., resume=True)``). Every executed run
-appends one line to ``out/runner.jsonl``: ``{"run_dir", "task", "label", "seed", "wall_seconds",
-"resumed", "finished_at", "status", "error"}`` (seconds of this process's work on it, not counting
-earlier pieces). A run that raises is recorded as failed (traceback in ``runner_error.txt``) and the
-others go on; the command then exits non-zero.
+``summary.json`` exists is finished and skipped when resuming (also when the directory holds only
+the committed files, no checkpoint); a run directory without it was interrupted and continues from
+its checkpoint (``make_run(..., resume=True)``), or, without ``checkpoint.pt`` (a clone of a run
+committed unfinished), is moved to ``<name>.partial-<i>`` and run from the start. The experiment
+folder gets a ``.gitignore`` (:data:`GITIGNORE`) so that ``git add`` takes only the small files.
+Every executed run appends one line to ``out/runner.jsonl``: ``{"run_dir", "task", "label",
+"seed", "wall_seconds", "resumed", "finished_at", "status", "error"}`` (seconds of this process's
+work on it, not counting earlier pieces). A run that raises is recorded as failed (traceback in
+``runner_error.txt``) and the others go on; the command then exits non-zero.
 """
 
 from __future__ import annotations
