@@ -63,30 +63,31 @@ def test_ray_records_failures_and_resume_like_the_pool(local_ray, tmp_path, monk
 
 
 def test_ray_backend_gives_the_pools_results(local_ray, tiny_experiment, monkeypatch):
+    """The tiny plan's UniSteer run (the one with corrections) on Ray: the files the pool's run
+    wrote, but for wall-clock fields (one run, to stay fast; the bookkeeping of a whole plan is the
+    test above)."""
     monkeypatch.chdir(tiny_experiment)
-    out = tiny_experiment / "exp_ray"
+    out, pool = tiny_experiment / "exp_ray", tiny_experiment / "exp"
     shutil.rmtree(out, ignore_errors=True)
-    pool = tiny_experiment / "exp"
     shutil.copytree(pool / "reference", out / "reference")  # the cached z = 0 evaluation (not a run)
-    assert main([*TINY_ARGS, "--out", "exp_ray", "--backend", "ray"]) == 0
-    runs = sorted(p.relative_to(pool) for p in pool.glob("runs/*/*/seed*"))
-    assert len(runs) == 2 and sorted(p.relative_to(out) for p in out.glob("runs/*/*/seed*")) == runs
-    for rel in runs:
-        for name in ("summary.json", "config.json"):
-            assert timeless(json.loads((out / rel / name).read_text())) == timeless(
-                json.loads((pool / rel / name).read_text())
-            ), (rel, name)
-        metrics = [
-            [timeless(json.loads(x)) for x in (d / rel / "metrics.jsonl").read_text().splitlines()]
-            for d in (out, pool)
-        ]
-        assert metrics[0] == metrics[1] and len(metrics[0]) >= 3, rel
-        assert (out / rel / "demo_buffer.journal").read_bytes() == (
-            pool / rel / "demo_buffer.journal"
-        ).read_bytes()
+    args = [*TINY_ARGS, "--out", "exp_ray", "--backend", "ray"]
+    args[args.index("unisteer,dsrl")] = "unisteer"
+    assert main(args) == 0
+    rel = Path("runs/pick_spoon/unisteer/seed0")
+    assert sorted(p.relative_to(out) for p in out.glob("runs/*/*/seed*")) == [rel]
+    for name in ("summary.json", "config.json"):
+        ours, theirs = (timeless(json.loads((d / rel / name).read_text())) for d in (out, pool))
+        assert ours == theirs, name
+    metrics = [[timeless(json.loads(x)) for x in (d / rel / "metrics.jsonl").read_text().splitlines()]
+               for d in (out, pool)]  # fmt: skip
+    assert metrics[0] == metrics[1] and len(metrics[0]) >= 3
+    journals = [(d / rel / "demo_buffer.journal").read_bytes() for d in (out, pool)]
+    assert (
+        journals[0] == journals[1]
+        and json.loads((out / rel / "summary.json").read_text())["correction_rows"] > 0
+    )
     ours, theirs = (json.loads((d / "results/summary.json").read_text()) for d in (out, pool))
-    for k in theirs.keys() - {"runtime", "command"}:
-        assert timeless(ours[k]) == timeless(theirs[k]), k
+    assert ours["unisteer"] == theirs["unisteer"] and timeless(ours["table3"]) == timeless(theirs["table3"])
     assert "--backend ray" in ours["command"]
 
 
