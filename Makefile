@@ -1,5 +1,6 @@
 # The two set-up commands of the README: `make demo` and `make test`.
-# Both create .venv when missing and install torch 2.13.0 (CPU) before everything else.
+# Both create .venv when missing and install torch 2.13.0 (CPU) before everything else; the ray
+# extra (~10 s, 81 MB wheel) lets `make test` run the `--backend ray` tests on a local Ray instance.
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -14,7 +15,7 @@ $(PY):
 $(STAMP): pyproject.toml | $(PY)
 	$(PY) -m pip install --upgrade pip
 	$(PY) -m pip install torch==2.13.0
-	$(PY) -m pip install -e '.[test,bench]'
+	$(PY) -m pip install -e '.[test,bench,ray]'
 	touch $(STAMP)
 
 install: $(STAMP)
