@@ -5,6 +5,7 @@ checkpoint restart cleanly. The Ray tests skip when Ray is not installed (``pip 
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -13,6 +14,7 @@ import pytest
 
 from tests.experiments import test_runner
 from tests.experiments.conftest import TINY_ARGS, timeless
+from tests.experiments.test_runner import fake_execute
 from unisteer.cli import main
 from unisteer.errors import UserError
 from unisteer.experiments.backends import make_backend
@@ -25,10 +27,19 @@ def local_ray():
     is pickled by value, so Ray workers need not import the tests package."""
     ray = pytest.importorskip("ray")
     ray.init(num_cpus=2, include_dashboard=False)
-    ray.cloudpickle.register_pickle_by_value(test_runner)
+    for module in (test_runner, sys.modules[__name__]):
+        ray.cloudpickle.register_pickle_by_value(module)
     yield ray
-    ray.cloudpickle.unregister_pickle_by_value(test_runner)
+    for module in (test_runner, sys.modules[__name__]):
+        ray.cloudpickle.unregister_pickle_by_value(module)
     ray.shutdown()
+
+
+def crash_execute(config: dict, run_dir: str, runs_dir: str, resume: bool, progress: bool) -> float:
+    """The stand-in run, but the worker process dies (no exception) for UniSteer seed 2."""
+    if config["method"] == "unisteer" and config["seed"] == 2:
+        os._exit(3)
+    return fake_execute(config, run_dir, runs_dir, resume, progress)
 
 
 def _records(out: Path) -> list[dict]:
@@ -60,6 +71,18 @@ def test_ray_records_failures_and_resume_like_the_pool(local_ray, tmp_path, monk
     assert sorted(s for _, s, _ in again) == ["failed"] + ["skipped"] * 5
     assert len(records) == 7 and last_error_line == "RuntimeError: boom"
     assert [r["resumed"] for r in records if r["run_dir"] == "runs/pick_spoon/dsrl/seed1"] == [False, True]
+
+
+def test_ray_records_a_dead_worker_as_a_failed_run(local_ray, tmp_path, monkeypatch):
+    monkeypatch.setattr("unisteer.experiments.runner.ensure_base_policies", lambda *a, **k: None)
+    out = tmp_path / "exp"
+    outcomes = execute_plan(test_runner._plan(), out, progress=False, execute=crash_execute, backend="ray")
+    status = {o.run_dir.relative_to(out).as_posix(): (o.status, o.error) for o in outcomes}
+    assert [s for s, _ in status.values()].count("done") == 4
+    crashed = status["runs/pick_spoon/unisteer/seed2"]
+    assert crashed[0] == "failed" and "WorkerCrashedError" in crashed[1]  # not retried by Ray
+    assert status["runs/pick_spoon/dsrl/seed1"] == ("failed", "RuntimeError: boom")
+    assert (out / "runs/pick_spoon/unisteer/seed2" / ERROR_FILE).exists()
 
 
 def test_ray_backend_gives_the_pools_results(local_ray, tiny_experiment, monkeypatch):
