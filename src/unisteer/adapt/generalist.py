@@ -6,7 +6,8 @@ warmed up on a task's 30 demonstrations (as the paper warms pi0 up) and frozen.
   the widest task's width, and fits one :class:`~unisteer.policies.FlowMatchingPolicy` with a task
   token (``config.task_names``; preset ``generalist``) on all of it. Checkpoint:
   ``runs/policies/<GeneralistSpec.name>/`` (``model.safetensors``, ``config.json``,
-  ``pretrain.json`` with the corpus and training wall times).
+  ``pretrain.json`` with the corpus and training wall times). The default state-mode generalist
+  ships with the package (:func:`shipped_generalist`) and is installed from there, digests checked.
 * :func:`warm_up` binds that generalist to a task (:meth:`FlowMatchingPolicy.bind`), fine-tunes it
   on the task's demonstrations (the same 30 ID demonstrations as the task-only base, the
   generalist's normalisation kept) and saves the bound policy where :func:`unisteer.adapt.pretrain.
@@ -93,8 +94,8 @@ class GeneralistSpec:
 IMAGE_GENERALIST = dict(corpus_episodes=(300, 200, 200, 100), steps=6000)
 """The image-mode generalist's corpus and training budget, sized for 2 CPU cores: rendering both
 84 px cameras at every recorded step makes a pair ~40 KB (the state corpus's 248k pairs would be
-10 GB) and a CNN step ~10x a state step, so a quarter of the episodes and a fifth of the steps
-(about 70k pairs, ~3 GB; see docs/results/prior.md for the measured cost)."""
+10 GB) and a CNN step ~8x a state step (measured at batch 256: 0.18 s against 0.023 s), so a
+quarter of the episodes and a fifth of the steps (72k pairs, ~3 GB; docs/results/prior.md)."""
 
 
 def base_generalist(base: str, obs_mode: str = "state") -> GeneralistSpec:
