@@ -155,3 +155,21 @@ def test_partial_run_without_checkpoint_restarts_from_the_start(tmp_path, monkey
     assert (partial / "summary.json").exists() and not (partial / "metrics.jsonl").exists()
     # the experiment folder's .gitignore keeps the set-aside run out of `git add`
     assert "*.partial-*/" in (out / ".gitignore").read_text().splitlines()
+
+
+def test_budget_scale_one_is_the_papers_budget():
+    """The one cluster command of docs/experiments.md: ``--preset full --budget-scale 1``."""
+    from unisteer.cli import build_parser
+    from unisteer.experiments.commands import preset_from_args
+    from unisteer.experiments.config import paper_env_steps
+
+    parse = build_parser().parse_args
+    preset = preset_from_args(parse(["experiment", "paper", "--preset", "full", "--budget-scale", "1"]))
+    assert preset.budget_env_steps == {t: paper_env_steps(t) for t in preset.budget_env_steps}
+    assert preset.budget_env_steps["pick_spoon"] == 81_000 and len(preset.budget_env_steps) == 4
+    with pytest.raises(UserError, match="no budget scale"):
+        preset_from_args(parse(["experiment", "paper", "--preset", "quick", "--budget-scale", "1"]))
+    with pytest.raises(UserError, match="not both"):
+        preset_from_args(
+            parse(["experiment", "paper", "--preset", "full", "--budget-scale", "1", "--budget", "9"])
+        )

@@ -3,14 +3,19 @@
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import shlex
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import torch
 
-from unisteer.errors import positive_int
+from unisteer.errors import UserError, positive_int
+
+if TYPE_CHECKING:
+    from unisteer.experiments.config import ExperimentPreset
 
 
 def _ints(text: str) -> tuple[int, ...]:
@@ -18,6 +23,16 @@ def _ints(text: str) -> tuple[int, ...]:
         return tuple(int(x) for x in text.split(",") if x.strip())
     except ValueError as e:
         raise argparse.ArgumentTypeError(f"expected comma-separated integers, got {text!r}") from e
+
+
+def _fraction(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not 0 < value <= 1:
+        raise argparse.ArgumentTypeError(f"must be in (0, 1], got {value}")
+    return value
 
 
 def _names(text: str) -> tuple[str, ...]:
@@ -38,6 +53,8 @@ def _command(args: argparse.Namespace) -> str:
             parts += [flag, ",".join(value)]
     if args.budget is not None:
         parts += ["--budget", str(args.budget)]
+    if args.budget_scale is not None:
+        parts += ["--budget-scale", str(args.budget_scale)]
     for item in args.set or []:
         parts += ["--set", item]
     if args.jobs != 1:
@@ -50,16 +67,12 @@ def _command(args: argparse.Namespace) -> str:
     return shlex.join(parts)
 
 
-def run_paper(args: argparse.Namespace) -> int:
+def preset_from_args(args: argparse.Namespace) -> ExperimentPreset:
+    """The preset the command line asks for (its overrides applied)."""
     from unisteer.adapt.commands import parse_sets
-    from unisteer.experiments.plan import build_plan
-    from unisteer.experiments.presets import get_preset
-    from unisteer.experiments.reference import ensure_zero_noise_reference
-    from unisteer.experiments.report import build_report
-    from unisteer.experiments.runner import ensure_base_policies, execute_plan
+    from unisteer.experiments.presets import PRESETS, get_preset
 
-    torch.set_num_threads(1)
-    params = {}
+    params: dict[str, Any] = {}
     if args.seeds is not None:
         params["seeds"] = args.seeds
     if args.tables is not None:
@@ -72,7 +85,23 @@ def run_paper(args: argparse.Namespace) -> int:
         params["methods"] = args.methods
     if args.set:
         params["common"] = parse_sets(args.set, groups=False)
-    preset = get_preset(args.preset, **params)
+    if args.budget_scale is not None:
+        if args.budget is not None:
+            raise UserError("give --budget (env steps) or --budget-scale (of the paper's), not both")
+        if "budget_scale" not in inspect.signature(PRESETS[args.preset]).parameters:
+            raise UserError(f"--budget-scale: preset {args.preset!r} has no budget scale (use --budget)")
+        params["budget_scale"] = args.budget_scale
+    return get_preset(args.preset, **params)
+
+
+def run_paper(args: argparse.Namespace) -> int:
+    from unisteer.experiments.plan import build_plan
+    from unisteer.experiments.reference import ensure_zero_noise_reference
+    from unisteer.experiments.report import build_report
+    from unisteer.experiments.runner import ensure_base_policies, execute_plan
+
+    torch.set_num_threads(1)
+    preset = preset_from_args(args)
     plan = build_plan(preset)
     out = args.out or Path(args.runs) / "experiments" / preset.name
     results = args.results or out / "results"
@@ -140,6 +169,12 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--methods", type=_names, default=None, help="override Table 1's methods, e.g. unisteer,dsrl"
     )
     a.add_argument("--budget", type=positive_int, default=None, help="budget (env steps, every task)")
+    a.add_argument(
+        "--budget-scale",
+        type=_fraction,
+        default=None,
+        help="full preset: each task's budget as a fraction of the paper's robot minutes (1 = the paper's)",
+    )
     a.add_argument(
         "--set",
         action="append",
