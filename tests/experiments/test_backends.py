@@ -85,10 +85,11 @@ def test_ray_records_a_dead_worker_as_a_failed_run(local_ray, tmp_path, monkeypa
     assert (out / "runs/pick_spoon/unisteer/seed2" / ERROR_FILE).exists()
 
 
-def test_ray_backend_gives_the_pools_results(local_ray, tiny_experiment, monkeypatch):
+def test_ray_backend_gives_the_pools_results(local_ray, request, monkeypatch):
     """The tiny plan's UniSteer run (the one with corrections) on Ray: the files the pool's run
     wrote, but for wall-clock fields (one run, to stay fast; the bookkeeping of a whole plan is the
     test above)."""
+    tiny_experiment = request.getfixturevalue("tiny_experiment")  # after local_ray: not built without Ray
     monkeypatch.chdir(tiny_experiment)
     out, pool = tiny_experiment / "exp_ray", tiny_experiment / "exp"
     shutil.rmtree(out, ignore_errors=True)
