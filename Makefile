@@ -1,6 +1,7 @@
 # The two set-up commands of the README: `make demo` and `make test`.
 # Both create .venv when missing and install torch 2.13.0 (CPU) before everything else; the ray
-# extra (~10 s, 81 MB wheel) lets `make test` run the `--backend ray` tests on a local Ray instance.
+# extra (~10 s, 81 MB wheel) lets `make test` run the `--backend ray` tests on a local Ray instance;
+# the robot and devices extras (~15 s) let it drive piper_sdk, python-can, pygame and pynput for real.
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -15,7 +16,7 @@ $(PY):
 $(STAMP): pyproject.toml | $(PY)
 	$(PY) -m pip install --upgrade pip
 	$(PY) -m pip install torch==2.13.0
-	$(PY) -m pip install -e '.[test,bench,ray]'
+	$(PY) -m pip install -e '.[test,bench,ray,robot,devices]'
 	touch $(STAMP)
 
 install: $(STAMP)
