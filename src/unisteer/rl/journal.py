@@ -36,6 +36,15 @@ from typing import Any
 
 import numpy as np
 
+from unisteer.files import (
+    corrupt_message,
+    move_tail_aside,
+    scan_frames,
+    side_path,
+    write_atomic,
+    write_synced,
+)
+
 MAGIC_V1 = b"USTJRNL1"
 MAGIC = b"USTJRNL2"
 MARK = b"\xabREC"
@@ -112,22 +121,11 @@ def scan_journal(path: str | Path) -> JournalScan:
         version = 1
     else:
         raise JournalError(f"{path} is not a unisteer journal (bad magic)")
-    pos = len(MAGIC)
-    spans: list[tuple[int, int]] = []
-    torn = None
-    while pos < len(raw):
-        end = _frame_at(raw, pos, version)
-        if end is None:
-            later = _next_valid(raw, pos + 1) if version == 2 else None
-            if later is not None:
-                raise JournalError(
-                    f"{path}: corrupt record at byte {pos} (valid records follow at byte {later}); "
-                    "the file was left as it is"
-                )
-            torn = pos
-            break
-        spans.append((pos, end))
-        pos = end
+    spans, torn, later = scan_frames(
+        raw, len(MAGIC), lambda r, pos: _frame_at(r, pos, version), MARK if version == 2 else None
+    )
+    if later is not None:
+        raise JournalError(corrupt_message(path, torn, later))
     if not spans:
         raise JournalError(f"{path} has no header record")
     try:
@@ -144,34 +142,6 @@ def scan_journal(path: str | Path) -> JournalScan:
         scan.starts.append(start)
         scan.ends.append(end)
     return scan
-
-
-def _next_valid(raw: bytes, pos: int) -> int | None:
-    while (pos := raw.find(MARK, pos)) != -1:
-        if _frame_at(raw, pos, 2) is not None:
-            return pos
-        pos += 1
-    return None
-
-
-def _side_path(path: Path, kind: str) -> Path:
-    i = 1
-    while (p := path.with_name(f"{path.name}.{kind}-{i}")).exists():
-        i += 1
-    return p
-
-
-def _write_synced(path: Path, data: bytes) -> None:
-    with open(path, "wb") as f:
-        f.write(data)
-        f.flush()
-        os.fsync(f.fileno())
-
-
-def _replace_with_prefix(path: Path, raw: bytes, end: int) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    _write_synced(tmp, raw[:end])
-    os.replace(tmp, path)
 
 
 @dataclass
@@ -206,16 +176,17 @@ def rewind_journal(path: str | Path, keep_rows: int) -> JournalRewind:
         )
     keep_end = scan.ends[k - 1] if k else scan.header_end
     out = JournalRewind(records=scan.records[k:])
-    if scan.torn is not None:
-        out.torn, out.torn_bytes = _side_path(path, "torn"), len(scan.raw) - scan.torn
-        _write_synced(out.torn, scan.raw[scan.torn :])
+    raw = scan.raw
+    if scan.torn is not None:  # the torn tail first, to its own side file
+        out.torn, out.torn_bytes = move_tail_aside(path, raw, scan.torn, "torn"), len(raw) - scan.torn
+        raw = raw[: scan.torn]
     if out.records:
-        out.aside = _side_path(path, "aside")
+        out.aside = side_path(path, "aside")
         magic = MAGIC if scan.version == 2 else MAGIC_V1
-        head = scan.raw[len(magic) : scan.header_end]
-        _write_synced(out.aside, magic + head + scan.raw[scan.starts[k] : scan.ends[-1]])
-    if keep_end < len(scan.raw):
-        _replace_with_prefix(path, scan.raw, keep_end)
+        head = raw[len(magic) : scan.header_end]
+        write_synced(out.aside, magic + head + raw[scan.starts[k] : scan.ends[-1]])
+    if keep_end < len(raw):
+        write_atomic(path, raw[:keep_end])  # the records past it are in the aside file
     return out
 
 
@@ -283,8 +254,6 @@ def read_journal(
         if not repair:
             raise JournalError(f"{path}: torn final record ({dropped} bytes at byte {scan.torn}); "
                                "pass repair=True to move it aside")
-        side = _side_path(path, "torn")
-        _write_synced(side, scan.raw[scan.torn :])
-        _replace_with_prefix(path, scan.raw, scan.torn)
+        side = move_tail_aside(path, scan.raw, scan.torn, "torn")
         print(f"{path}: torn final record ({dropped} bytes) moved aside to {side.name}", file=sys.stderr)
     return scan.header, scan.records, dropped
