@@ -25,7 +25,12 @@ METHOD_RUNS: dict[str, type[RunBase]] = {
 
 
 def make_run(cfg: AdaptConfig, run_dir, **kwargs) -> RunBase:
-    """The run object for ``cfg.method`` (keyword arguments as :class:`RunBase`)."""
+    """The run object for ``cfg.method`` (keyword arguments as :class:`RunBase`); with
+    ``cfg.learner == "async"`` the asynchronous learner's (:mod:`unisteer.adapt.async_loop`)."""
+    if cfg.learner == "async":
+        from unisteer.adapt.async_loop import AsyncAdaptation
+
+        return AsyncAdaptation(cfg, run_dir, **kwargs)
     return METHOD_RUNS[cfg.method](cfg, run_dir, **kwargs)
 
 

@@ -90,6 +90,8 @@ def build_config(args: argparse.Namespace):
     data = AdaptConfig(task=args.task, method=args.method, seed=args.seed, obs_mode=args.obs_mode).to_dict()
     if args.budget is not None:
         data["total_env_steps"] = args.budget
+    if getattr(args, "learner", None) is not None:
+        data["learner"] = args.learner
     _merge(data, parse_sets(args.set))
     try:
         cfg = AdaptConfig.from_dict(data)
@@ -109,6 +111,8 @@ def run_adapt(args: argparse.Namespace) -> int:
     torch.set_num_threads(args.threads)
     cfg = build_config(args)
     mode = "" if cfg.obs_mode == "state" else f"-{cfg.obs_mode}"
+    robot = getattr(args, "robot", None)
+    mode += f"-{robot}" if robot else ""
     out = args.out or Path(args.runs) / "adapt" / f"{cfg.task}-{cfg.method}{mode}-seed{cfg.seed}"
     try:
         run = make_run(
@@ -118,6 +122,7 @@ def run_adapt(args: argparse.Namespace) -> int:
             resume=args.resume,
             progress=not args.no_progress,
             tensorboard=args.tensorboard,
+            robot=robot,
         )
     except (RunDirError, FileExistsError) as err:
         raise UserError(one_line(err)) from None
@@ -187,6 +192,7 @@ def run_ceiling(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     from unisteer.adapt.config import METHODS, AdaptConfig
     from unisteer.policies.presets import PRESETS as POLICY_PRESETS
+    from unisteer.robots.sim import ROBOTS
 
     p = sub.add_parser("pretrain", help="fit the frozen base policy to a task's demonstrations")
     _add_common(p)
@@ -239,6 +245,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument(
         "--out", type=Path, default=None,
         help="run directory (default runs/adapt/<task>-<method>[-image]-seed<seed>)",
+    )
+    a.add_argument(
+        "--learner", choices=("sync", "async"), default=None,
+        help="sync (default): updates after each chunk, in the control loop; async: a learner thread "
+        "trains while the actor acts at 30 Hz real time (docs/async.md)",
+    )
+    a.add_argument(
+        "--robot", choices=sorted(ROBOTS), default=None,
+        help="drive the task through the robot protocol and its safety layer (sim-piper: the simulator "
+        "with the Piper's limits; docs/real_robot.md); default: the simulator directly",
     )
     a.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     a.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events")

@@ -28,6 +28,8 @@ ACTOR_OBS = ("prefix", "cnn")
 """What the noise actor reads in image mode (:attr:`AdaptConfig.actor_obs`)."""
 REWARDS = ("success", "minus_one")
 DISCOUNTS = ("chunk", "step")
+LEARNERS = ("sync", "async")
+"""Where the updates run (:attr:`AdaptConfig.learner`)."""
 
 
 @dataclass
@@ -133,6 +135,10 @@ class AdaptConfig:
     intervention_batch_fraction: float = 0.5
     """UniSteer: fraction of every SAC batch (critic and actor) drawn from the corrected
     transitions (HIL-SERL / RLPD: 0.5), the rest from the whole RL buffer; 0 samples uniformly."""
+    learner: str = "sync"
+    """``sync``: each chunk's update steps run after it, in the control loop (Algorithm 1, the
+    default); ``async`` (dsrl, unisteer): a learner thread runs them while the actor acts, the sim
+    paced at 30 Hz real time (docs/async.md)."""
     # --- UniSteer ----------------------------------------------------------------------------
     schedule: str = "sft_then_rl"
     """Per update step: ``sft_then_rl`` (Algorithm 1), ``rl_then_sft``, ``sft_only``, ``rl_only``."""
@@ -205,10 +211,13 @@ class AdaptConfig:
             "reward": (self.reward, REWARDS),
             "discount": (self.discount, DISCOUNTS),
             "critic_reduction": (self.critic_reduction, (None, "min", "mean")),
+            "learner": (self.learner, LEARNERS),
         }
         for name, (value, allowed) in checks.items():
             if value not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+        if self.learner == "async" and self.method not in ("dsrl", "unisteer"):
+            raise ValueError(f"learner='async' runs dsrl and unisteer only, not {self.method!r}")
         if self.actor_obs == "cnn" and self.obs_mode != "image":
             raise ValueError("actor_obs='cnn' reads the cameras: it needs obs_mode='image'")
         for name in (

@@ -1,0 +1,275 @@
+"""DSRL / UniSteer with the asynchronous learner (``AdaptConfig.learner = "async"``).
+
+The same episodes, buffers, schedule and checkpoints as :class:`~unisteer.adapt.loop.Adaptation`
+(the synchronous loop, unchanged and the default); what moves is *when* and *where* learning runs:
+
+* the actor (this thread) acts with its own copy of the noise actor (:class:`ActingCopy`), paced
+  at ``pace_hz`` real time (30 Hz: the robot's clock), and loads the latest published weights at
+  each chunk boundary;
+* after each chunk it *credits* the learner with that chunk's update steps
+  (:func:`~unisteer.adapt.loop.chunk_update_steps`: ``utd_ratio`` SAC steps, the SFT steps), and
+  the burst once after the warm-up; the learner thread (:class:`BackgroundLearner`) runs them while
+  the robot moves, so the UTD is the synchronous loop's as long as the learner keeps up
+  (``async/pending_credits`` says when it does not);
+* a correction is executed at once; its inversion, its demo-journal row and its RL rows are a
+  learner job, and it is acknowledged (``on_ack``) only after the journal append;
+* at the end of each round the learner finishes its jobs and pauses: the round record, the
+  evaluation and the checkpoint see one consistent learner; credits still queued are checkpointed.
+
+``max_lag_chunks`` bounds how far the learner may fall behind (the actor waits at a chunk boundary
+while more credits are queued); ``None`` never waits, as on a robot.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm.auto import tqdm
+
+from unisteer.adapt.asynchronous import ActingCopy, BackgroundLearner, LockedBuffer, Pacer, WeightBoard
+from unisteer.adapt.loop import NO_INVERSION, Adaptation, chunk_update_steps
+from unisteer.adapt.run import CONTROL_HZ, RoundStats
+from unisteer.envs import execute_chunk
+
+
+@dataclass
+class AsyncOptions:
+    """How the asynchronous learner runs (not part of the run's config: none changes what is
+    learned from a given stream of data)."""
+
+    pace_hz: float | None = CONTROL_HZ
+    """Real-time pacing of the control steps (the robot's 30 Hz); ``None``: as fast as possible
+    (a robot driver that paces itself, or tests)."""
+    max_lag_chunks: int | None = None
+    """The actor waits at a chunk boundary while more than this many chunks' updates are queued
+    (0: every chunk's updates run before the next chunk, as in the synchronous loop); ``None``:
+    never waits."""
+    publish_every: int = 5
+    """Update steps between weight publications (the learner also publishes when it goes idle)."""
+    deadline_s: float = 600.0
+    """How long the actor waits for the learner at a round end or a lag bound before it raises."""
+
+    def __post_init__(self) -> None:
+        if self.pace_hz is not None and not self.pace_hz > 0:
+            raise ValueError(f"pace_hz must be None or > 0, got {self.pace_hz}")
+        if self.max_lag_chunks is not None and self.max_lag_chunks < 0:
+            raise ValueError(f"max_lag_chunks must be None or >= 0, got {self.max_lag_chunks}")
+        if self.publish_every < 1 or not self.deadline_s > 0:
+            raise ValueError("publish_every must be >= 1 and deadline_s > 0")
+
+
+class AsyncAdaptation(Adaptation):
+    """:class:`Adaptation` with a learner thread; ``options`` as :class:`AsyncOptions`, ``on_ack``
+    is called (in the learner thread) with each correction's sequence number once it is journaled.
+    Other arguments as :class:`~unisteer.adapt.run.RunBase`."""
+
+    def __init__(self, *args: Any, options: AsyncOptions | None = None,
+                 on_ack: Callable[[int], None] | None = None, **kwargs: Any) -> None:
+        self.options = options or AsyncOptions()
+        self.on_ack = on_ack
+        super().__init__(*args, **kwargs)
+
+    # ------------------------------------------------------------------ building
+    def _build(self, *, resume: bool) -> None:
+        super()._build(resume=resume)
+        lock = threading.Lock()
+        self.rl_buffer = LockedBuffer(self.rl_buffer, lock)
+        self.intervention_buffer = LockedBuffer(self.intervention_buffer, lock)
+        self.acting = ActingCopy(self.agent, seed=self.cfg.seed + 3)
+        self.board = WeightBoard()
+        self.learner = BackgroundLearner(
+            {"rl": self._rl_step, "sft": self._sft_step}, self._publish,
+            publish_every=self.options.publish_every, deadline_s=self.options.deadline_s,
+        )
+        self.pacer = Pacer(self.options.pace_hz) if self.options.pace_hz is not None else None
+        self.submitted = self.acked = 0  # corrections handed to the learner / journaled
+        self.rl_rows_submitted = 0
+        self._restored_pending: list[str] = []
+        self._loads = 0
+        self._staleness: list[int] = []
+
+    def _extra_state(self) -> dict[str, Any]:
+        return {**super()._extra_state(), "acting_generator": self.acting.generator.get_state(),
+                "async_pending": self.learner.pending_steps()}
+
+    def _load_extra_state(self, ck: dict[str, Any]) -> None:
+        super()._load_extra_state(ck)
+        self.acting.generator.set_state(ck["acting_generator"])
+        self._restored_pending = list(ck["async_pending"])
+        self.rl_rows_submitted = len(self.rl_buffer)
+
+    # ------------------------------------------------------------------ the learner thread's side
+    def _publish(self) -> None:
+        self.board.publish({"encoder": self.agent.encoder, "actor": self.agent.actor},
+                           num_updates=self.learner.steps_done)
+
+    def _chunk_steps(self) -> list[str]:
+        """This chunk's update steps, resolved when the learner reaches them (as ``_update``)."""
+        cfg = self.cfg
+        schedule = cfg.schedule if cfg.uses_human else "rl_only"
+        sft = cfg.sft_updates_per_chunk if len(self.demo_buffer) > 0 else 0
+        return chunk_update_steps(schedule, rl_updates=self.agent.cfg.utd_ratio, sft_updates=sft)
+
+    def _correction_job(self, seq: int, chunk: np.ndarray, cond: torch.Tensor, rows: dict[str, Any],
+                        rs: RoundStats, stored: list[Any] | None) -> Callable[[], None]:
+        def job() -> None:
+            if self.cfg.supervision == "direct":
+                z_rl, target, err = None, torch.zeros(self.steered.actor_noise_shape), NO_INVERSION
+            else:
+                z_rl, target, err = self._invert(chunk, cond, rs)
+            obs, reward, next_obs, flags = rows["obs"], rows["reward"], rows["next_obs"], rows["flags"]
+            self.demo_buffer.add(obs, target, reward, next_obs, **flags, action_h=chunk.astype(np.float32),
+                                 inversion_error=err)  # the journal append (flushed)
+            self.acked = seq + 1
+            if self.on_ack is not None:
+                self.on_ack(seq)
+            if z_rl is not None:
+                self.rl_buffer.add(obs, z_rl, reward, next_obs, **flags)
+                self.intervention_buffer.add(obs, z_rl, reward, next_obs, **flags)
+                if stored is not None:
+                    stored[1] = z_rl
+        return job
+
+    # ------------------------------------------------------------------ the actor's side
+    def _update(self) -> None:
+        self.learner.credit(self._chunk_steps)
+
+    def _burst(self, bar: tqdm) -> None:  # noqa: ARG002 -- the learner runs it in the background
+        self.burst_done = True
+        if self.cfg.burst_updates == 0 or self.rl_rows_submitted == 0 or self.cfg.schedule == "sft_only":
+            return
+        self.learner.credit(["rl"] * self.cfg.burst_updates)
+
+    def _sync_weights(self) -> None:
+        """At a chunk boundary: fail if the learner died, respect the lag bound, load new weights."""
+        self.learner.check()
+        if self.options.max_lag_chunks is not None:
+            self.learner.wait_for_credits(self.options.max_lag_chunks)
+        snap = self.board.latest()
+        if snap is not None and self.acting.load(snap):
+            self._loads += 1
+        self._staleness.append(self.learner.steps_done - self.acting.num_updates)
+
+    def _execute(self, actions: np.ndarray):
+        """Execute a chunk, each step at its tick of the pacer (if any)."""
+        if self.pacer is None:
+            return execute_chunk(self.env, actions)
+        n, done = len(actions), [0]
+
+        def on_step(_: Any) -> None:
+            done[0] += 1
+            if done[0] < n:
+                self.pacer.wait()
+
+        self.pacer.wait()
+        return execute_chunk(self.env, actions, on_step=on_step)
+
+    def _episode(self, rs: RoundStats, *, pure: bool, bar: tqdm) -> None:
+        cfg, st = self.cfg, self.state
+        obs = self.start_episode()
+        if self.human:
+            self.human.begin_episode(self.env, pure=pure)
+        if self.pacer is not None:
+            self.pacer.restart()
+        warm = st.episodes < cfg.warmup_episodes
+        human_chunks = policy_chunks = 0
+        prev_human = False
+        stored: list[list[Any]] = []
+        cond = self.steered.encode(obs)
+        actor_obs = self.steered.actor_obs(obs, cond=cond)
+        while True:
+            self._sync_weights()
+            if warm:
+                z = torch.randn((1, *self.steered.actor_noise_shape), generator=self.noise_gen)
+            else:
+                z = self.acting.act(self._actor_batch(actor_obs))
+            proposed = self.steered.decode(z, cond)[0]
+            decision = self.human.intervene(self.env, obs, proposed) if self.human else None
+            corrected = decision is not None and decision.chunk is not None
+            chunk = decision.chunk if corrected else proposed
+            res = self._execute(chunk[: self.steered.execute_steps])
+            next_cond = self.steered.encode(res.obs)
+            next_actor_obs = self.steered.actor_obs(res.obs, cond=next_cond)
+            flags = dict(terminated=res.terminated, truncated=res.truncated)
+            reward = self._chunk_reward(res.reward, res.terminated)
+            if corrected:
+                row = None
+                if cfg.supervision != "direct":
+                    row = [actor_obs, None, reward]  # its noise is filled in by the learner's job
+                    stored.append(row)
+                    self.rl_rows_submitted += 1
+                rows = {"obs": actor_obs, "reward": reward, "next_obs": next_actor_obs, "flags": flags}
+                self.learner.submit(self._correction_job(self.submitted, chunk, cond, rows, rs, row))
+                self.submitted += 1
+                rs.interventions += int(not prev_human)
+                human_chunks += 1
+                rs.human_steps += res.steps
+            else:
+                self.rl_buffer.add(actor_obs, z[0], reward, next_actor_obs, **flags)
+                self.rl_rows_submitted += 1
+                stored.append([actor_obs, z[0], reward])
+                policy_chunks += 1
+            prev_human = corrected
+            st.env_steps += res.steps
+            st.chunks += 1
+            rs.env_steps += res.steps
+            bar.update(res.steps)
+            if not warm and self.rl_rows_submitted > 0:
+                self._update()
+            obs, cond, actor_obs = res.obs, next_cond, next_actor_obs
+            if res.terminated or res.truncated:
+                break
+        st.episodes += 1
+        if not warm:
+            terminated = res.terminated  # the rows' noise is filled in by the jobs before this one
+            fit = [stored, terminated]
+            self.learner.submit(lambda: self._log_value_fit([tuple(r) for r in fit[0]], terminated=fit[1]))
+        if st.episodes >= cfg.warmup_episodes and not self.burst_done:
+            self._burst(bar)
+        rs.end_episode(
+            success=res.terminated, human_chunks=human_chunks, policy_chunks=policy_chunks, pure=pure
+        )
+
+    # ------------------------------------------------------------------ rounds and the run
+    def _play_round(self, rs: RoundStats, bar: tqdm) -> None:
+        self._loads, self._staleness = 0, []
+        if self.pacer is not None:
+            self.pacer.periods = []
+        self.learner.resume()
+        try:
+            super()._play_round(rs, bar)
+        finally:
+            self.learner.pause()  # jobs run (every correction journaled), current step done
+
+    def _round_metrics(self) -> dict[str, float]:
+        """Adds ``async/*``: the published version, the versions the actor loaded this round, the
+        mean staleness of its weights (update steps behind the learner), update steps still queued,
+        corrections journaled, and the step period's p50 / p99 / max (ms) when paced."""
+        out = {**super()._round_metrics(),
+               "async/weight_version": float(self.acting.version),
+               "async/weight_loads": float(self._loads),
+               "async/staleness_mean": float(np.mean(self._staleness)) if self._staleness else 0.0,
+               "async/pending_steps": float(len(self.learner.pending_steps())),
+               "async/update_steps": float(self.learner.steps_done),
+               "async/acked_corrections": float(self.acked)}
+        if self.pacer is not None:
+            out.update({f"async/step_period_{k}": v for k, v in self.pacer.stats().items() if k != "steps"})
+        return out
+
+    def run(self, *, max_rounds: int | None = None) -> dict[str, Any]:
+        """As :meth:`RunBase.run`, with the learner thread running for its duration."""
+        self._publish()  # version 0: the (restored) actor, before the thread starts
+        self.acting.load(self.board.latest())
+        if self._restored_pending:
+            self.learner.credit(self._restored_pending)
+            self._restored_pending = []
+        self.learner.start()  # paused until the first round starts
+        try:
+            return super().run(max_rounds=max_rounds)
+        finally:
+            self.learner.stop()
