@@ -6,6 +6,7 @@ strictly lower floors, never from its own floor's other packages, never upward):
     0  errors, nets      one-line user errors; torch blocks shared by policies and learners
        files             atomic writes, side files, checksummed JSON, framed-record scans
     1  flow, envs        the flow decoder and inversion (math on a velocity field); the tasks
+       robots            the robot protocol, safety layer, drivers and cameras (duck-typed envs)
     2  policies, rl,     the built-in flow policies (on flow and nets); the noise actor, critics,
        human, eval       SAC, buffers and journal (on nets); the simulated human (on envs);
                          the trial protocol (on envs)
@@ -28,7 +29,7 @@ import unisteer
 
 FLOORS = {
     "errors": 0, "nets": 0, "files": 0,
-    "flow": 1, "envs": 1,
+    "flow": 1, "envs": 1, "robots": 1,
     "policies": 2, "rl": 2, "human": 2, "eval": 2,
     "adapt": 3,
     "experiments": 4, "demo": 4, "cli": 4,

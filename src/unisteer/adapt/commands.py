@@ -244,7 +244,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     a.add_argument(
         "--out", type=Path, default=None,
-        help="run directory (default runs/adapt/<task>-<method>[-image]-seed<seed>)",
+        help="run directory (default runs/adapt/<task>-<method>[-image][-<robot>]-seed<seed>)",
     )
     a.add_argument(
         "--learner", choices=("sync", "async"), default=None,

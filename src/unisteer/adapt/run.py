@@ -218,6 +218,8 @@ class RunBase:
         run_dir: where config.json, metrics.jsonl, checkpoint.pt and summary.json go.
         runs_dir: the shared cache of demonstrations and pretrained base policies.
         policy: an already-loaded base policy (skips pretraining; tests use it).
+        robot: drive the task through the robot protocol and its safety layer, by a name of
+            :data:`unisteer.robots.sim.ROBOTS` (``"sim-piper"``); None drives the env directly.
     """
 
     def __init__(
@@ -230,6 +232,7 @@ class RunBase:
         resume: bool = False,
         progress: bool = True,
         tensorboard: bool = False,
+        robot: str | None = None,
     ) -> None:
         self.cfg = cfg
         self.run_dir = Path(run_dir)
@@ -254,6 +257,11 @@ class RunBase:
         self.human = (
             SimulatedHuman(cfg.task, cfg.human, horizon=self.steered.horizon) if cfg.uses_human else None
         )
+        self.robot = robot
+        if robot is not None:  # the same task through the robot protocol and its safety layer
+            from unisteer.robots.sim import attach_robot
+
+            self.env, self.human = attach_robot(robot, self.env, self.human)
         self.state = LoopState()
         self._train_sums: dict[str, float] = {}
         self._train_count: dict[str, int] = {}
@@ -502,6 +510,8 @@ class RunBase:
             train = {k: self._train_sums[k] / self._train_count[k] for k in self._train_sums}
             self._train_sums, self._train_count = {}, {}
             record = {"round": st.round, **rs.record(), **train, **self._round_metrics(), **self._clock(t0)}
+            if self.robot is not None:  # the safety layer's counts (since this process started)
+                record.update(self.env.counters())
             self.logger.log("round", record)
             if st.round % cfg.eval_every_rounds == 0 or st.env_steps >= cfg.total_env_steps:
                 self._evaluate(t0)

@@ -1,0 +1,54 @@
+"""Robots behind one protocol: the simulation tasks and the AgileX Piper, with a safety layer and cameras.
+
+Public API (docs/real_robot.md)::
+
+    from unisteer.robots import Robot, SafeRobot, SafetyConfig, SimRobot, make_robot_env
+    safe = SafeRobot(SimRobot(env), SafetyConfig())       # or PiperRobot(PiperConfig(...))
+    safe.connect(); report = safe.send_chunk(targets)     # targets: (n, 7), executed at 30 Hz
+    from unisteer.robots.piper import PiperRobot, PiperConfig     # needs the [robot] extra
+    from unisteer.robots.cameras import OpenCVCamera, FakeCamera  # OpenCV: the [robot] extra
+
+``piper_sdk``, ``python-can`` and ``cv2`` are imported inside the one module that needs each, when a
+driver or camera is constructed, never by ``import unisteer.robots``. The package sits on the bottom
+floor beside ``envs`` and imports no other ``unisteer`` package (tests/test_layers.py).
+"""
+
+from unisteer.robots.protocol import (
+    CONTROL_HZ,
+    TARGET_DIM,
+    ChunkReport,
+    EmergencyStopError,
+    Pacer,
+    Robot,
+    RobotBase,
+    RobotError,
+)
+from unisteer.robots.safety import (
+    LIMITS,
+    SafeRobot,
+    SafetyConfig,
+    SafetyViolationError,
+    limit_target,
+)
+from unisteer.robots.sim import ROBOTS, RobotEnv, SimRobot, SimSideHuman, make_robot_env
+
+__all__ = [
+    "CONTROL_HZ",
+    "LIMITS",
+    "ROBOTS",
+    "TARGET_DIM",
+    "ChunkReport",
+    "EmergencyStopError",
+    "Pacer",
+    "Robot",
+    "RobotBase",
+    "RobotEnv",
+    "RobotError",
+    "SafeRobot",
+    "SafetyConfig",
+    "SafetyViolationError",
+    "SimRobot",
+    "SimSideHuman",
+    "limit_target",
+    "make_robot_env",
+]

@@ -1,0 +1,299 @@
+"""The safety layer: any :class:`~unisteer.robots.protocol.Robot` behind limits that are checked on
+every target, a watchdog and a latched emergency stop.
+
+Per target, in this order (each violation counted, never silent):
+
+1. **workspace box** — the position is clipped to ``[workspace_low, workspace_high]``;
+2. **translation per step** — the position is brought to within ``max_step_translation`` of the
+   measured TCP position, along the line to it (as LeRobot's ``max_relative_target``: the limit is
+   relative to where the arm *is*, so a stalled arm is never asked to jump);
+3. **rotation per step** — the orientation is brought to within ``max_step_rotation`` of the
+   measured orientation, along the shortest rotation;
+4. **gripper range** — the openness is clipped to ``[gripper_low, gripper_high]``.
+
+With ``on_violation="refuse"`` a chunk with any violation is refused whole before anything moves
+(:class:`SafetyViolationError`, counted in ``safety/refused_chunks``). A chunk with NaN/inf or a
+wrong shape is always refused. The **watchdog** (a thread, on the robot's clock) commands ``hold()`` when
+no target has been sent for ``watchdog_s`` while connected and idle. The **emergency stop** latches
+first (no further target leaves this layer until :meth:`SafeRobot.release`), then calls the
+driver's stop; it works mid-chunk from another thread, and a driver that raises — during a chunk,
+a hold, or the stop itself — is counted and the latch still holds.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from unisteer.robots.frames import angle_between, limit_rotation
+from unisteer.robots.protocol import ChunkReport, EmergencyStopError, Robot, RobotError, check_targets
+
+log = logging.getLogger(__name__)
+
+LIMITS = ("workspace", "translation", "rotation", "gripper")
+"""The per-target limits, in the order they are applied; ``safety/clamped_<limit>`` counts each."""
+
+
+class SafetyViolationError(RobotError):
+    """A chunk refused by the safety layer (nothing of it was executed)."""
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """Limits of :class:`SafeRobot` (task frame, the targets' units)."""
+
+    workspace_low: tuple[float, float, float] = (-0.3, -0.3, 0.008)
+    """m: lower corner of the box the TCP target must stay in (the tasks' own workspace)."""
+    workspace_high: tuple[float, float, float] = (0.3, 0.3, 0.4)
+    """m: upper corner of that box."""
+    max_step_translation: float = 0.05
+    """m: how far one target may be from the measured TCP position (0.05 m per 1/30 s step)."""
+    max_step_rotation: float = 0.5
+    """rad: how far one target's orientation may be from the measured orientation."""
+    gripper_low: float = 0.0
+    """openness (0 closed .. 1 open): the smallest gripper target allowed."""
+    gripper_high: float = 1.0
+    """openness: the largest gripper target allowed."""
+    watchdog_s: float | None = 0.5
+    """s on the robot's clock without a new target (connected, between chunks) before the arm is
+    told to hold its measured pose; None turns the watchdog off."""
+    watchdog_poll_s: float = 0.02
+    """s between two watchdog checks (wall time)."""
+    on_violation: str = "clamp"
+    """``clamp`` (bring the target inside the limits, count it) or ``refuse`` (refuse the chunk)."""
+
+    def __post_init__(self) -> None:
+        lo, hi = np.asarray(self.workspace_low, float), np.asarray(self.workspace_high, float)
+        if lo.shape != (3,) or hi.shape != (3,) or not np.all(lo < hi):
+            raise ValueError(f"SafetyConfig: workspace_low < workspace_high (3 each) required, "
+                             f"got {lo}, {hi}")
+        for name in ("max_step_translation", "max_step_rotation", "watchdog_poll_s"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"SafetyConfig.{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 <= self.gripper_low < self.gripper_high <= 1.0:
+            raise ValueError("SafetyConfig: need 0 <= gripper_low < gripper_high <= 1")
+        if self.watchdog_s is not None and not self.watchdog_s > 0:
+            raise ValueError(f"SafetyConfig.watchdog_s must be None or > 0, got {self.watchdog_s}")
+        if self.on_violation not in ("clamp", "refuse"):
+            raise ValueError("SafetyConfig.on_violation must be 'clamp' or 'refuse', "
+                             f"got {self.on_violation!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def limit_target(target: np.ndarray, measured: np.ndarray, cfg: SafetyConfig) -> tuple[np.ndarray, list[str]]:
+    """One target ``(7,)`` inside the limits relative to the ``measured`` pose ``(7,)``.
+
+    Returns the limited target (the same values, untouched, when nothing is violated) and the names
+    of the violated limits (:data:`LIMITS`).
+    """
+    out = np.array(target, dtype=np.float64)
+    hit: list[str] = []
+    lo, hi = np.asarray(cfg.workspace_low, float), np.asarray(cfg.workspace_high, float)
+    if np.any(out[:3] < lo) or np.any(out[:3] > hi):
+        out[:3] = np.clip(out[:3], lo, hi)
+        hit.append("workspace")
+    delta = out[:3] - measured[:3]
+    dist = float(np.linalg.norm(delta))
+    if dist > cfg.max_step_translation:
+        out[:3] = measured[:3] + delta * (cfg.max_step_translation / dist)
+        hit.append("translation")
+    if angle_between(measured[3:6], out[3:6]) > cfg.max_step_rotation:
+        out[3:6] = limit_rotation(measured[3:6], out[3:6], cfg.max_step_rotation)
+        hit.append("rotation")
+    if not cfg.gripper_low <= out[6] <= cfg.gripper_high:
+        out[6] = min(max(out[6], cfg.gripper_low), cfg.gripper_high)
+        hit.append("gripper")
+    return out, hit
+
+
+class SafeRobot:
+    """``robot`` behind the limits of ``config`` (module docstring); itself a :class:`Robot`.
+
+    ``counters()`` reports every intervention of the layer as ``safety/<name>`` counts.
+    """
+
+    def __init__(self, robot: Robot, config: SafetyConfig | None = None) -> None:
+        self.robot = robot
+        self.config = config or SafetyConfig()
+        self.control_hz = robot.control_hz
+        self.counts: Counter[str] = Counter()
+        self.last_error = ""
+        self._estop = threading.Event()
+        self._lock = threading.RLock()  # held while a chunk runs: the watchdog leaves it alone
+        self._connected = False
+        self._holding = False
+        self._last_command = 0.0
+        self._stop_watchdog = threading.Event()
+        self._watchdog: threading.Thread | None = None
+
+    # ------------------------------------------------------------------ lifecycle
+    def connect(self) -> None:
+        self.robot.connect()
+        self._connected = True
+        self._last_command = self.robot.now()
+        if self.config.watchdog_s is not None and self._watchdog is None:
+            self._stop_watchdog.clear()
+            self._watchdog = threading.Thread(target=self._watch, name="unisteer-watchdog", daemon=True)
+            self._watchdog.start()
+
+    def disconnect(self) -> None:
+        self._stop_watchdog.set()
+        if self._watchdog is not None:
+            self._watchdog.join(timeout=1.0)
+            self._watchdog = None
+        self._connected = False
+        self.robot.disconnect()
+
+    def observe(self) -> dict[str, np.ndarray]:
+        return self.robot.observe()
+
+    def pose(self) -> np.ndarray:
+        return self.robot.pose()
+
+    def now(self) -> float:
+        return self.robot.now()
+
+    # ------------------------------------------------------------------ commands
+    def step(self, target: np.ndarray) -> dict[str, Any]:
+        return self.send_chunk(np.asarray(target)[None]).info
+
+    def send_chunk(
+        self, targets: np.ndarray, *, should_stop: Callable[[dict[str, Any]], bool] | None = None
+    ) -> ChunkReport:
+        """Execute ``targets: (n, 7)`` within the limits, one target per control period.
+
+        Raises :class:`EmergencyStopError` while the stop is latched, :class:`SafetyViolationError`
+        for a refused chunk (bad values, or any violation under ``on_violation="refuse"``), and
+        :class:`RobotError` when the driver raised (the layer has then emergency-stopped the arm).
+        """
+        if self._estop.is_set():
+            self.counts["refused_estopped"] += 1
+            raise EmergencyStopError("the robot is emergency-stopped; call release() after checking it")
+        try:
+            chunk = check_targets(targets)
+        except ValueError as err:
+            self.counts["refused_chunks"] += 1
+            raise SafetyViolationError(f"chunk refused: {err}") from None
+        with self._lock:
+            self._holding = False
+            if self.config.on_violation == "refuse":
+                self._refuse_if_violating(chunk)
+            sent, info, stopped = [], {}, ""
+            try:
+                for target in chunk:
+                    if self._estop.is_set():
+                        stopped = "estop"
+                        break
+                    safe, hit = limit_target(target, self.robot.pose(), self.config)
+                    for name in hit:
+                        self.counts[f"clamped_{name}"] += 1
+                    info = self.robot.step(safe)
+                    sent.append(safe)
+                    self.counts["steps"] += 1
+                    self._last_command = self.robot.now()
+                    if should_stop is not None and should_stop(info):
+                        stopped = "requested"
+                        break
+            except Exception as err:  # the driver failed mid-chunk: stop the arm, then report
+                self.counts["driver_errors"] += 1
+                self.last_error = f"{type(err).__name__}: {err}"
+                self.emergency_stop()
+                raise RobotError(
+                    f"driver failed during a chunk ({self.last_error}); emergency-stopped") from err
+            self.counts["chunks"] += 1
+        sent_arr = np.stack(sent) if sent else np.zeros((0, chunk.shape[1]))
+        return ChunkReport(len(sent), sent_arr, stopped, 0, info)
+
+    def _refuse_if_violating(self, chunk: np.ndarray) -> None:
+        """Check the chunk against the measured pose and between consecutive targets (the pose the
+        arm would be at); any violation refuses it whole."""
+        ref = self.robot.pose()
+        for i, target in enumerate(chunk):
+            _, hit = limit_target(target, ref, self.config)
+            if hit:
+                self.counts["refused_chunks"] += 1
+                for name in hit:
+                    self.counts[f"refused_{name}"] += 1
+                raise SafetyViolationError(
+                    f"chunk refused: target {i} violates the {', '.join(hit)} limit(s)")
+            ref = target
+
+    def hold(self) -> None:
+        if self._estop.is_set():
+            return
+        with self._lock:
+            self.robot.hold()
+            self.counts["holds"] += 1
+            self._last_command = self.robot.now()
+
+    # ------------------------------------------------------------------ emergency stop
+    def emergency_stop(self) -> None:
+        """Latch the stop, then stop the driver; never raises (a driver error is counted in
+        ``safety/estop_driver_errors``, logged, kept in ``last_error``, and the latch holds)."""
+        self._estop.set()
+        self.counts["emergency_stops"] += 1
+        try:
+            self.robot.emergency_stop()
+        except Exception as err:  # the stop must not be lost to a driver error
+            self.counts["estop_driver_errors"] += 1
+            self.last_error = f"emergency_stop: {type(err).__name__}: {err}"
+            log.error("driver emergency_stop raised (%s); no further command will be sent", self.last_error)
+
+    @property
+    def estopped(self) -> bool:
+        return self._estop.is_set()
+
+    def release(self) -> None:
+        """Clear the emergency stop (after the operator checked the arm); the next chunk starts from
+        the measured pose."""
+        self._estop.clear()
+        self._last_command = self.robot.now()
+
+    # ------------------------------------------------------------------ watchdog
+    def check_watchdog(self) -> bool:
+        """One watchdog check: hold the pose if no target came for ``watchdog_s`` (connected, not in
+        a chunk, not already holding). Returns whether it held. The thread calls it every
+        ``watchdog_poll_s``; tests call it directly."""
+        deadline = self.config.watchdog_s
+        if deadline is None or not self._connected or self._holding or self._estop.is_set():
+            return False
+        if not self._lock.acquire(blocking=False):  # a chunk is running: commands are arriving
+            return False
+        try:
+            if self.robot.now() - self._last_command < deadline:
+                return False
+            try:
+                self.robot.hold()
+            except Exception as err:
+                self.counts["driver_errors"] += 1
+                self.last_error = f"hold: {type(err).__name__}: {err}"
+                self.emergency_stop()
+                return False
+            self._holding = True
+            self.counts["watchdog_holds"] += 1
+            return True
+        finally:
+            self._lock.release()
+
+    def _watch(self) -> None:
+        while not self._stop_watchdog.wait(self.config.watchdog_poll_s):
+            self.check_watchdog()
+
+    # ------------------------------------------------------------------ reporting
+    def counters(self) -> dict[str, int]:
+        """Every count of the layer, ``safety/<name>`` (clamped_<limit>, refused_chunks,
+        refused_<limit>, refused_estopped, watchdog_holds, holds, emergency_stops,
+        estop_driver_errors, driver_errors, steps, chunks); the limits' counts are always present."""
+        keys = [f"clamped_{n}" for n in LIMITS] + ["refused_chunks", "watchdog_holds", "emergency_stops",
+                                                   "driver_errors", "steps", "chunks"]
+        out = {f"safety/{k}": 0 for k in keys}
+        out.update({f"safety/{k}": int(v) for k, v in self.counts.items()})
+        return dict(sorted(out.items()))
