@@ -88,7 +88,7 @@ class AsyncAdaptation(Adaptation):
         )
         self.pacer = Pacer(self.options.pace_hz) if self.options.pace_hz is not None else None
         self.submitted = self.acked = 0  # corrections handed to the learner / journaled
-        self.rl_rows_submitted = 0
+        self.rl_rows_submitted = self.chunks_credited = 0
         self._restored_pending: list[str] = []
         self._loads = 0
         self._staleness: list[int] = []
@@ -138,6 +138,7 @@ class AsyncAdaptation(Adaptation):
     # ------------------------------------------------------------------ the actor's side
     def _update(self) -> None:
         self.learner.credit(self._chunk_steps)
+        self.chunks_credited += 1
 
     def _burst(self, bar: tqdm) -> None:  # noqa: ARG002 -- the learner runs it in the background
         self.burst_done = True

@@ -63,7 +63,7 @@ class WeightBoard:
     """Versioned weights, written by the learner, read by the actor.
 
     ``publish`` clones the modules' tensors first and swaps the reference under the lock last, so a
-    reader sees either the previous snapshot or the complete new one.
+    reader sees either the previous snapshot or the complete new one. One publisher (the learner).
     """
 
     def __init__(self) -> None:
@@ -73,12 +73,13 @@ class WeightBoard:
 
     def publish(self, modules: Mapping[str, nn.Module], *, num_updates: int) -> Snapshot:
         state = {n: {k: v.detach().clone() for k, v in m.state_dict().items()} for n, m in modules.items()}
-        with self._lock:
-            version = 0 if self._latest is None else self._latest.version + 1
-            snap = Snapshot(version, int(num_updates), state, state_checksum(state))
-            self._latest = snap
+        latest = self.latest()
+        snap = Snapshot(0 if latest is None else latest.version + 1, int(num_updates), state,
+                        state_checksum(state))
         if self.on_publish is not None:
             self.on_publish(snap)
+        with self._lock:
+            self._latest = snap
         return snap
 
     def latest(self) -> Snapshot | None:
