@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import shutil
 import time
 from dataclasses import asdict, dataclass
@@ -210,13 +211,23 @@ def install_shipped(src: Path, out: Path) -> Path:
             raise UserError(
                 f"{src / name}: the shipped generalist is damaged (sha256 mismatch); reinstall unisteer"
             )
-    tmp = out.parent / f".{out.name}.installing"
+    # A temporary directory of this process: runs started side by side (the experiment pool)
+    # install concurrently; the first rename wins and the others keep its identical copy.
+    tmp = out.parent / f".{out.name}.installing-{os.getpid()}"
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     for name in SHIPPED_FILES:
         shutil.copyfile(src / name, tmp / name)
-    shutil.rmtree(out, ignore_errors=True)
-    tmp.replace(out)
+    if (out / "pretrain.json").exists():
+        shutil.rmtree(tmp)
+        return out
+    shutil.rmtree(out, ignore_errors=True)  # a partial directory from an interrupted install
+    try:
+        tmp.replace(out)
+    except OSError:  # another process renamed its copy into place first
+        shutil.rmtree(tmp, ignore_errors=True)
+        if not (out / "pretrain.json").exists():
+            raise
     return out
 
 
