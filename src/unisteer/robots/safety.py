@@ -252,8 +252,12 @@ class SafeRobot:
         return self._estop.is_set()
 
     def release(self) -> None:
-        """Clear the emergency stop (after the operator checked the arm); the next chunk starts from
+        """Clear the emergency stop (after the operator checked the arm): the driver's ``resume()``
+        if it has one (the Piper leaves its quick stop), then the latch; the next chunk starts from
         the measured pose."""
+        resume = getattr(self.robot, "resume", None)
+        if resume is not None:
+            resume()
         self._estop.clear()
         self._last_command = self.robot.now()
 

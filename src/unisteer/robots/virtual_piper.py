@@ -1,0 +1,174 @@
+"""A simulated AgileX Piper on a ``python-can`` bus: it parses the control frames ``piper_sdk`` sends
+and answers with the feedback frames ``piper_sdk`` parses, so the driver's real byte path runs
+without an arm (CI, and a dry run before the first real one: docs/real_robot.md).
+
+The frames are decoded and encoded here with ``struct`` from the Piper CAN protocol (V2), big-endian,
+independently of the SDK's own parser, so a test that passes through both checks the bytes::
+
+    0x150 MotionCtrl_1   byte 0: 0x01 quick emergency stop, 0x02 resume
+    0x151 MotionCtrl_2   ctrl_mode (0x01 CAN), move_mode (0x00 MOVE P), speed %, mit, ...
+    0x152/0x153/0x154    end-pose target X,Y | Z,RX | RY,RZ, int32 each (0.001 mm, 0.001 deg);
+                         the target is taken when 0x154 arrives
+    0x159 GripperCtrl    width int32 (0.001 mm), effort uint16 (0.001 N·m), code (0x01 enable), zero
+    0x471 enable         motor (1..6, 7 = all), 0x02 enable / 0x01 disable
+  feedback, every 1/feedback_hz s:
+    0x2A1 status         ctrl_mode, arm_status (0x01 = emergency stop), mode_feed, teach, motion, ..
+    0x2A2/0x2A3/0x2A4    end pose, as the targets
+    0x2A5/0x2A6/0x2A7    joints 1..6, int32 (0.001 deg)
+    0x2A8 gripper        width int32, effort int16, status (bit 6: enabled)
+    0x261..0x266         low-speed driver info per motor; byte 5 bit 6: driver enabled
+
+The arm follows a taken target at once (no dynamics; ``max_step_um`` bounds the move per feedback
+period when given). It moves only while all six motors are enabled, in CAN control mode, in
+MOVE P or MOVE L, and not emergency-stopped; other targets are counted in ``ignored``. Joints are not
+computed (no IK): they are whatever ``joints_mdeg`` is set to.
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+from collections import Counter
+from typing import Any
+
+HOME_POSE = (57_000, 0, 215_000, 0, 85_000, 0)
+"""The SDK demo's end pose (X, Y, Z in 0.001 mm; RX, RY, RZ in 0.001 deg)."""
+
+
+class VirtualPiper:
+    """A Piper answering on ``channel`` of ``interface`` (``"virtual"``: python-can's in-process bus).
+
+    Attributes (read them under ``lock``): ``pose`` (6 ints, the end pose), ``target``, ``gripper``
+    (width, 0.001 mm), ``enabled`` (6 bools), ``ctrl_mode``, ``move_mode``, ``speed``, ``estopped``,
+    ``frames`` (every received ``(arbitration_id, bytes)``), ``counts`` (received frames by id,
+    plus ``ignored`` targets).
+    """
+
+    def __init__(self, channel: str, *, interface: str = "virtual", feedback_hz: float = 200.0,
+                 pose: tuple[int, ...] = HOME_POSE, max_step_um: int | None = None) -> None:
+        import can  # the [robot] extra
+
+        self._can = can
+        self.bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False)
+        self.period = 1.0 / feedback_hz
+        self.max_step_um = max_step_um
+        self.lock = threading.Lock()
+        self.pose = list(pose)
+        self.target = list(pose)
+        self._partial = list(pose)
+        self.gripper = 0
+        self.gripper_target = 0
+        self.gripper_enabled = False
+        self.enabled = [False] * 6
+        self.ctrl_mode = 0x00
+        self.move_mode = 0x01
+        self.speed = 0
+        self.estopped = False
+        self.joints_mdeg = [0] * 6
+        self.silent = False  # True: no feedback at all (a cable pulled)
+        self.frames: list[tuple[int, bytes]] = []
+        self.counts: Counter[int | str] = Counter()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="virtual-piper", daemon=True)
+
+    def start(self) -> VirtualPiper:
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        self.bus.shutdown()
+
+    def __enter__(self) -> VirtualPiper:
+        return self.start()
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ the arm
+    def _run(self) -> None:
+        next_feedback = time.monotonic()
+        while not self._stop.is_set():
+            msg = self.bus.recv(timeout=max(0.0, next_feedback - time.monotonic()))
+            if msg is not None:
+                self._handle(msg.arbitration_id, bytes(msg.data))
+            if time.monotonic() >= next_feedback:
+                self._advance()
+                if not self.silent:
+                    self._feedback()
+                next_feedback += self.period
+                if next_feedback < time.monotonic():  # fell behind: no burst
+                    next_feedback = time.monotonic() + self.period
+
+    def _movable(self) -> bool:
+        return all(self.enabled) and self.ctrl_mode == 0x01 and self.move_mode in (0x00, 0x02) \
+            and not self.estopped
+
+    def _handle(self, can_id: int, data: bytes) -> None:
+        with self.lock:
+            self.frames.append((can_id, data))
+            self.counts[can_id] += 1
+            if can_id == 0x150:
+                if data[0] == 0x01:
+                    self.estopped = True
+                    self.target = list(self.pose)  # stops where it is
+                elif data[0] == 0x02:
+                    self.estopped = False
+            elif can_id == 0x151:
+                self.ctrl_mode, self.move_mode, self.speed = data[0], data[1], data[2]
+            elif can_id in (0x152, 0x153, 0x154):
+                a, b = struct.unpack(">ii", data[:8])
+                i = 2 * (can_id - 0x152)
+                self._partial[i], self._partial[i + 1] = a, b
+                if can_id == 0x154:
+                    if self._movable():
+                        self.target = list(self._partial)
+                    else:
+                        self.counts["ignored"] += 1
+            elif can_id == 0x159:
+                width, _effort, code, _zero = struct.unpack(">iHBB", data[:8])
+                self.gripper_enabled = code in (0x01, 0x03)
+                if self.gripper_enabled and not self.estopped:
+                    self.gripper_target = width
+            elif can_id == 0x471:
+                motor, flag = data[0], data[1]
+                motors = range(6) if motor in (7, 0xFF) else [motor - 1]
+                for m in motors:
+                    if 0 <= m < 6:
+                        self.enabled[m] = flag == 0x02
+
+    def _advance(self) -> None:
+        with self.lock:
+            if not self._movable():
+                if self.estopped:
+                    self.target = list(self.pose)
+                return
+            for i in range(6):
+                d = self.target[i] - self.pose[i]
+                if self.max_step_um is not None and i < 3:
+                    d = max(-self.max_step_um, min(self.max_step_um, d))
+                self.pose[i] += d
+            if self.gripper_enabled:
+                self.gripper = self.gripper_target
+
+    def _send(self, can_id: int, data: bytes) -> None:
+        self.bus.send(self._can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+
+    def _feedback(self) -> None:
+        with self.lock:
+            pose, joints, grip = list(self.pose), list(self.joints_mdeg), self.gripper
+            enabled, estop = list(self.enabled), self.estopped
+            status = bytes([self.ctrl_mode, 0x01 if estop else 0x00, self.move_mode, 0,
+                            0 if pose == self.target else 1, 0]) + struct.pack(">H", 0)
+            grip_status = 0x40 if self.gripper_enabled else 0x00
+        self._send(0x2A1, status)
+        for k in range(3):
+            self._send(0x2A2 + k, struct.pack(">ii", pose[2 * k], pose[2 * k + 1]))
+            self._send(0x2A5 + k, struct.pack(">ii", joints[2 * k], joints[2 * k + 1]))
+        self._send(0x2A8, struct.pack(">ihBB", grip, 0, grip_status, 0))
+        for m in range(6):
+            foc = 0x40 if enabled[m] else 0x00
+            self._send(0x261 + m, struct.pack(">HhbBH", 240, 30, 30, foc, 0))
