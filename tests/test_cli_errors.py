@@ -87,6 +87,10 @@ BAD = {
     "pretrain --preset nosuch": (["pretrain", "--task", "pick_spoon", "--preset", "nosuch"], None),
     "ceiling --policy /nonexistent": (["ceiling", "--task", "pick_spoon", "--policy", "/nonexistent"], None),
     "experiment nosuch": (["experiment", "nosuch"], None),
+    "export /nonexistent": (["export", "/nonexistent", "--out", "ds"], None),
+    "export <not a run dir>": (["export", "adir", "--out", "ds"], _setup_dir),
+    "export --out <non-empty>": (["export", "adir", "--out", "run"], _setup_nonempty),
+    "export --format csv": (["export", "adir", "--format", "csv", "--out", "ds"], None),
     "no command": ([], None),
 }
 
@@ -94,7 +98,7 @@ BAD = {
 JOBS = (("unisteer.adapt.run", "pretrain"), ("unisteer.adapt.pretrain", "pretrain"),
         ("unisteer.eval.protocol", "evaluate"),
         ("unisteer.envs.demos", "record_demos"), ("unisteer.adapt.ceiling", "steering_ceiling"),
-        ("unisteer.experiments.runner", "execute_plan"))
+        ("unisteer.experiments.runner", "execute_plan"), ("unisteer.data.export", "write_dataset"))
 
 
 @pytest.mark.parametrize("name", list(BAD))

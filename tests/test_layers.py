@@ -11,7 +11,8 @@ strictly lower floors, never from its own floor's other packages, never upward):
        human, eval       SAC, buffers and journal (on nets); the simulated human (on envs);
                          the trial protocol (on envs)
     3  adapt             the online loop and the methods (on all of the above)
-    4  experiments, demo, cli   on top
+    4  experiments, data, on top (data: the export of runs to datasets, on adapt)
+       demo, cli
 
 Every import is checked, also the ones inside functions (a lazy import is still a dependency).
 The floors of ``flow``, ``policies``, ``envs``, ``rl`` and ``human`` are the ones issue 13 asks to
@@ -32,7 +33,7 @@ FLOORS = {
     "flow": 1, "envs": 1, "robots": 1,
     "policies": 2, "rl": 2, "human": 2, "eval": 2,
     "adapt": 3,
-    "experiments": 4, "demo": 4, "cli": 4,
+    "experiments": 4, "data": 4, "demo": 4, "cli": 4,
 }
 ROOT = Path(unisteer.__file__).parent
 

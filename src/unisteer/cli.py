@@ -20,6 +20,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "unisteer.adapt.commands",  # pretrain, adapt
     "unisteer.demo",  # demo
     "unisteer.experiments.commands",  # experiment paper
+    "unisteer.data.commands",  # export
 )
 
 
