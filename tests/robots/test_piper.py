@@ -16,6 +16,7 @@ pytest.importorskip("piper_sdk")
 pytest.importorskip("can")
 
 from unisteer.robots import EmergencyStopError, RobotError, SafeRobot, SafetyConfig  # noqa: E402
+from unisteer.robots.cameras import FakeCamera  # noqa: E402
 from unisteer.robots.frames import angle_between  # noqa: E402
 from unisteer.robots.piper import PiperCalibration, PiperConfig, PiperRobot  # noqa: E402
 from unisteer.robots.virtual_piper import VirtualPiper  # noqa: E402
@@ -74,7 +75,8 @@ def test_feedback_comes_back_in_the_task_frame_through_a_rotated_calibration():
                            base_from_task_rotvec=(0.0, 0.0, math.pi / 2),
                            tcp_to_flange_rotvec=(0.1, -0.2, 0.05), tcp_offset=(0.0, 0.0, 0.02))
     with VirtualPiper("piper-feedback") as arm:
-        robot = PiperRobot(_config("piper-feedback", calibration=cal))
+        cams = {"side": FakeCamera(16), "wrist": FakeCamera(16)}
+        robot = PiperRobot(_config("piper-feedback", calibration=cal), cameras=cams)
         robot.connect()
         try:
             target = np.array([0.05, 0.08, 0.18, 2.9, -0.4, 0.3, 0.25])
@@ -88,7 +90,8 @@ def test_feedback_comes_back_in_the_task_frame_through_a_rotated_calibration():
             assert _wait(lambda: robot.joints()[5] != 0.0)
             np.testing.assert_allclose(robot.joints(), np.radians([10, -20, 30.5, 0, 45, -90]), atol=1e-12)
             obs = robot.observe()
-            assert obs["state"].shape == (7,) and obs["state"].dtype == np.float32
+            assert obs["state"].shape == (7,) and obs["state"].dtype == np.float32  # image mode's layout
+            assert obs["side"].shape == obs["wrist"].shape == (16, 16, 3) and cams["side"].frames == 1
         finally:
             robot.disconnect()
 

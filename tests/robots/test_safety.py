@@ -1,0 +1,226 @@
+"""The safety layer, by commands that violate each limit, on a recording fake arm (no physics)."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from unisteer.robots import (
+    EmergencyStopError,
+    RobotBase,
+    RobotError,
+    SafeRobot,
+    SafetyConfig,
+    SafetyViolationError,
+)
+from unisteer.robots.frames import angle_between, matrix_from_rotvec, rotvec_from_matrix
+
+HOME = np.array([0.0, -0.05, 0.22, np.pi, 0.0, 0.0, 1.0])
+
+
+class FakeArm(RobotBase):
+    """Goes exactly where it is told; records every command; its clock is set by the test."""
+
+    def __init__(self, step_s: float = 0.0) -> None:
+        self.measured = HOME.copy()
+        self.sent: list[np.ndarray] = []
+        self.holds = 0
+        self.stops = 0
+        self.clock = 0.0
+        self.step_s = step_s
+        self.fail_step = self.fail_stop = False
+
+    def connect(self) -> None:
+        pass
+
+    def disconnect(self) -> None:
+        pass
+
+    def observe(self):
+        return {"state": self.measured.astype(np.float32)}
+
+    def pose(self) -> np.ndarray:
+        return self.measured.copy()
+
+    def step(self, target):
+        if self.fail_step:
+            raise OSError("bus off")
+        if self.step_s:
+            time.sleep(self.step_s)
+        self.sent.append(np.array(target))
+        self.measured = np.array(target)
+        self.clock += 1 / 30
+        return {"n": len(self.sent)}
+
+    def hold(self) -> None:
+        self.holds += 1
+
+    def emergency_stop(self) -> None:
+        self.stops += 1
+        if self.fail_stop:
+            raise OSError("bus off")
+
+    def now(self) -> float:
+        return self.clock
+
+
+def _safe(arm=None, **kw) -> SafeRobot:
+    return SafeRobot(arm or FakeArm(), SafetyConfig(watchdog_s=kw.pop("watchdog_s", None), **kw))
+
+
+def test_a_target_inside_every_limit_is_sent_untouched():
+    safe = _safe()
+    target = HOME + np.array([0.01, -0.02, 0.03, 0.0, 0.0, 0.0, -0.5])
+    report = safe.send_chunk(target[None])
+    assert np.array_equal(safe.robot.sent[0], target) and report.steps == 1
+    assert all(v == 0 for k, v in safe.counters().items() if "clamped" in k or "refused" in k)
+
+
+def test_workspace_box_clips_the_position():
+    safe = _safe(workspace_low=(-0.1, -0.1, 0.05), workspace_high=(0.1, 0.1, 0.3), max_step_translation=1.0)
+    safe.send_chunk(np.array([[0.5, -0.5, 0.0, np.pi, 0, 0, 1.0]]))
+    assert np.allclose(safe.robot.sent[0][:3], [0.1, -0.1, 0.05])
+    assert safe.counters()["safety/clamped_workspace"] == 1
+
+
+def test_per_step_translation_is_relative_to_the_measured_pose():
+    safe = _safe(max_step_translation=0.01)
+    far = HOME.copy()
+    far[:3] += [0.03, 0.04, 0.0]  # 5 cm away
+    safe.send_chunk(np.tile(far, (3, 1)))
+    steps = np.array([s[:3] for s in safe.robot.sent])
+    d = np.linalg.norm(np.diff(np.vstack([HOME[:3], steps]), axis=0), axis=1)
+    np.testing.assert_allclose(d, 0.01, atol=1e-12)  # exactly the limit, each step
+    direction = (steps[-1] - HOME[:3]) / np.linalg.norm(steps[-1] - HOME[:3])
+    np.testing.assert_allclose(direction, [0.6, 0.8, 0.0], atol=1e-12)  # along the line to the target
+    assert safe.counters()["safety/clamped_translation"] == 3
+
+
+def test_per_step_rotation_is_brought_to_the_limit_along_the_shortest_rotation():
+    safe = _safe(max_step_rotation=0.2)
+    axis = np.array([0.0, 0.6, 0.8])
+    turned = HOME.copy()
+    turned[3:6] = rotvec_from_matrix(matrix_from_rotvec(HOME[3:6]) @ matrix_from_rotvec(axis * 1.0))
+    safe.send_chunk(turned[None])
+    sent = safe.robot.sent[0]
+    assert abs(angle_between(HOME[3:6], sent[3:6]) - 0.2) < 1e-9
+    rel = rotvec_from_matrix(matrix_from_rotvec(HOME[3:6]).T @ matrix_from_rotvec(sent[3:6]))
+    np.testing.assert_allclose(rel, axis * 0.2, atol=1e-9)
+    assert safe.counters()["safety/clamped_rotation"] == 1
+
+
+@pytest.mark.parametrize("value,expected", [(1.7, 0.9), (-0.4, 0.1)])
+def test_gripper_range(value, expected):
+    safe = _safe(gripper_low=0.1, gripper_high=0.9)
+    target = HOME.copy()
+    target[6] = value
+    safe.send_chunk(target[None])
+    assert safe.robot.sent[0][6] == expected and safe.counters()["safety/clamped_gripper"] == 1
+
+
+def test_refuse_mode_refuses_the_whole_chunk_before_anything_moves():
+    safe = _safe(on_violation="refuse", max_step_translation=0.01)
+    chunk = np.tile(HOME, (4, 1))
+    chunk[:, 0] += [0.005, 0.01, 0.03, 0.035]  # target 2 jumps 2 cm from target 1
+    with pytest.raises(SafetyViolationError, match="target 2 violates the translation"):
+        safe.send_chunk(chunk)
+    assert safe.robot.sent == []
+    assert safe.counters()["safety/refused_chunks"] == 1 and safe.counts["refused_translation"] == 1
+
+
+@pytest.mark.parametrize("bad", [np.full((2, 7), np.nan), np.zeros((2, 6)), np.zeros((0, 7))])
+def test_malformed_chunks_are_refused(bad):
+    safe = _safe()
+    with pytest.raises(SafetyViolationError):
+        safe.send_chunk(bad)
+    assert safe.robot.sent == []
+
+
+def test_watchdog_holds_once_when_commands_stop_and_rearms_on_the_next_chunk():
+    arm = FakeArm()
+    safe = SafeRobot(arm, SafetyConfig(watchdog_s=0.5, watchdog_poll_s=10.0))  # thread idle: checks by hand
+    safe.connect()
+    try:
+        safe.send_chunk(HOME[None])
+        arm.clock += 0.4
+        assert not safe.check_watchdog() and arm.holds == 0
+        arm.clock += 0.2
+        assert safe.check_watchdog() and arm.holds == 1
+        arm.clock += 5.0
+        assert not safe.check_watchdog() and arm.holds == 1  # holding: not a stream of holds
+        safe.send_chunk(HOME[None])
+        arm.clock += 0.6
+        assert safe.check_watchdog() and arm.holds == 2
+        assert safe.counters()["safety/watchdog_holds"] == 2
+    finally:
+        safe.disconnect()
+
+
+def test_watchdog_thread_fires_on_its_own():
+    arm = FakeArm()
+    arm.now = time.monotonic  # wall clock
+    safe = SafeRobot(arm, SafetyConfig(watchdog_s=0.05, watchdog_poll_s=0.01))
+    safe.connect()
+    try:
+        end = time.monotonic() + 1.0
+        while arm.holds == 0 and time.monotonic() < end:
+            time.sleep(0.01)
+        assert arm.holds == 1
+    finally:
+        safe.disconnect()
+
+
+def test_emergency_stop_from_another_thread_stops_a_chunk_at_once_and_latches():
+    arm = FakeArm(step_s=0.01)
+    safe = _safe(arm)
+    stopped_at: list[float] = []
+
+    def stop():
+        t = time.monotonic()
+        safe.emergency_stop()  # never waits for the running chunk's lock
+        stopped_at.append(time.monotonic() - t)
+
+    threading.Timer(0.05, stop).start()
+    report = safe.send_chunk(np.tile(HOME, (200, 1)))  # 2 s if not stopped
+    assert report.stopped == "estop" and report.steps < 50 and arm.stops == 1
+    assert stopped_at[0] < 0.005
+    n = len(arm.sent)
+    with pytest.raises(EmergencyStopError):
+        safe.send_chunk(HOME[None])
+    safe.hold()  # ignored while stopped
+    assert len(arm.sent) == n and arm.holds == 0 and safe.counters()["safety/emergency_stops"] == 1
+    safe.release()
+    assert safe.send_chunk(HOME[None]).steps == 1
+
+
+def test_emergency_stop_latches_even_when_the_driver_raises():
+    arm = FakeArm()
+    arm.fail_stop = True
+    safe = _safe(arm)
+    safe.emergency_stop()  # does not raise
+    assert safe.estopped and safe.counters()["safety/estop_driver_errors"] == 1
+    assert "bus off" in safe.last_error
+    with pytest.raises(EmergencyStopError):
+        safe.send_chunk(HOME[None])
+
+
+def test_a_driver_error_mid_chunk_emergency_stops():
+    arm = FakeArm()
+    safe = _safe(arm)
+    safe.send_chunk(HOME[None])
+    arm.fail_step = True
+    with pytest.raises(RobotError, match="driver failed.*bus off"):
+        safe.send_chunk(np.tile(HOME, (3, 1)))
+    assert safe.estopped and arm.stops == 1 and safe.counters()["safety/driver_errors"] == 1
+
+
+def test_config_is_checked():
+    with pytest.raises(ValueError, match="workspace_low"):
+        SafetyConfig(workspace_low=(0, 0, 0), workspace_high=(0.1, -0.1, 0.1))
+    with pytest.raises(ValueError, match="max_step_translation"):
+        SafetyConfig(max_step_translation=0.0)
+    with pytest.raises(ValueError, match="gripper"):
+        SafetyConfig(gripper_low=0.5, gripper_high=0.2)
