@@ -137,7 +137,7 @@ class Keyboard:
         except ImportError as err:  # pynput raises ImportError when it cannot reach an X display
             raise UserError(
                 f"keyboard: pynput is unavailable ({one_line(err)}); it needs an X display (DISPLAY), "
-                "or use --human pygame_keyboard"
+                "or use the pygame_keyboard device"
             ) from None
         self._listener = keyboard.Listener(
             on_press=lambda key: self.keys.press(pynput_key_name(key)),
