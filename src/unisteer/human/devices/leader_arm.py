@@ -55,7 +55,7 @@ class LeaderArmConfig:
     """python-can interface (``"virtual"`` in the tests); socketcan ports are checked (up, 1 Mbit/s)."""
     tcp_offset: float = 0.0
     """m from the flange to the tool point along the flange's z axis (the point whose motion is
-    copied; 0 = the flange; with the AgileX gripper the fingertips are about 0.13 m out)."""
+    copied; 0 = the flange; measure the fingertips of your gripper from the flange face)."""
     dh_is_offset: int = 1
     """SDK FK parameters: 1 = firmware with the 2 deg j2/j3 offset (S-V1.6-3 on), 0 = older."""
     base_yaw: float = 0.0
