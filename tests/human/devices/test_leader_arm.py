@@ -35,6 +35,7 @@ class FakeLeader:
         self.stroke_m = 0.0
         self.hz = hz
         self.sending = True
+        self.reader: LeaderArm | None = None  # the arm under test (move() waits for it)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
@@ -57,13 +58,26 @@ class FakeLeader:
                     self.bus.send(msg)
             self._stop.wait(1.0 / self.hz)
 
-    def move(self, joints_deg=None, stroke_m=None, *, settle: float = 0.03) -> None:
-        """Set the leader's joints (deg) / gripper stroke (m) and let a few frames through."""
+    def move(self, joints_deg=None, stroke_m=None) -> None:
+        """Set the leader's joints (deg) / gripper stroke (m); once an arm reads this bus, wait
+        (up to 2 s) until what it reads through the SDK is the new pose."""
         if joints_deg is not None:
             self.joints_deg = np.asarray(joints_deg, dtype=np.float64)
         if stroke_m is not None:
             self.stroke_m = float(stroke_m)
-        time.sleep(settle)
+        arm = self.reader
+        if arm is None or arm._iface is None:
+            return
+        expect, _ = arm.tool_pose(np.radians(self.joints_deg))
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            pose = arm.pose()
+            if np.allclose(pose.pos, expect, atol=1e-9) and pose.openness == pytest.approx(
+                min(self.stroke_m / 0.07, 1.0)
+            ):
+                return
+            time.sleep(0.002)
+        raise AssertionError("the leader's frames did not reach the SDK within 2 s")
 
     def stop(self) -> None:
         self._stop.set()
@@ -82,6 +96,7 @@ def leader():
     def make_arm(**options) -> LeaderArm:
         config = dict(channel=channel, interface="virtual", frame_timeout=0.3, release_chunks=2)
         arms.append(LeaderArm(LeaderArmConfig(**{**config, **options})))
+        fake.reader = arms[-1]
         return arms[-1]
 
     yield fake, make_arm
