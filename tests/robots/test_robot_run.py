@@ -18,12 +18,12 @@ from unisteer.policies import FlowMatchingPolicy
 from unisteer.robots import RobotEnv, make_robot_env
 
 TINY = dict(
-    task="pick_spoon", method="unisteer", seed=3, total_env_steps=300, episodes_per_round=2,
+    task="pick_spoon", method="unisteer", seed=3, total_env_steps=200, episodes_per_round=2,
     warmup_episodes=1, pure_human_per_round=1, utd_ratio=1, burst_updates=0, sft_updates_per_chunk=1,
-    eval_every_rounds=1000,
+    eval_every_rounds=1000, project_steps=5,
 )
-"""Two episodes: a pure human one (the expert plans on the simulator behind the robot) and one with
-the noise actor learning and the human on call; about two seconds each way."""
+"""One round of two episodes: a pure human one (the expert plans on the simulator behind the robot)
+and one with the noise actor learning and the human on call (288 steps); a few seconds each way."""
 CLOCK = ("wall_seconds", "train_seconds", "train/update_seconds")
 """Wall-time fields (they differ between any two runs) and the inversion's timings."""
 
@@ -90,3 +90,27 @@ def test_a_binding_limit_changes_what_is_executed_and_says_so():
     assert moved <= 16 * 0.002 + 0.01  # at most the limit per step (plus the TCP's lag behind its target)
     robot.close()
     direct.close()
+
+
+def test_cli_robot_flag_reaches_the_run_and_names_the_run_directory(tmp_path, monkeypatch, capsys):
+    import unisteer.adapt
+    from unisteer.cli import main
+
+    seen = {}
+
+    class Fake:
+        def __init__(self, cfg, out, **kw):
+            seen.update(out=out, **kw)
+
+        def run(self):
+            return {"initial": {}, "final": {}, "env_steps": 0, "policy_frozen": True}
+
+        def close(self):
+            pass
+
+    monkeypatch.setattr(unisteer.adapt, "make_run", Fake)
+    assert main(["adapt", "--task", "pick_spoon", "--robot", "sim-piper", "--runs", str(tmp_path)]) == 0
+    assert seen["robot"] == "sim-piper" and seen["out"].name == "pick_spoon-unisteer-sim-piper-seed0"
+    with pytest.raises(SystemExit) as err:
+        main(["adapt", "--task", "pick_spoon", "--robot", "no-such-arm", "--runs", str(tmp_path)])
+    assert err.value.code == 2 and "no-such-arm" in capsys.readouterr().err

@@ -7,6 +7,7 @@ Public API (docs/real_robot.md)::
     safe.connect(); report = safe.send_chunk(targets)     # targets: (n, 7), executed at 30 Hz
     from unisteer.robots.piper import PiperRobot, PiperConfig     # needs the [robot] extra
     from unisteer.robots.cameras import OpenCVCamera, FakeCamera  # OpenCV: the [robot] extra
+    from unisteer.robots.virtual_piper import VirtualPiper        # a simulated Piper on a CAN bus
 
 ``piper_sdk``, ``python-can`` and ``cv2`` are imported inside the one module that needs each, when a
 driver or camera is constructed, never by ``import unisteer.robots``. The package sits on the bottom
