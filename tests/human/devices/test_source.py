@@ -149,6 +149,11 @@ def test_registry_errors_are_one_line_user_errors():
         make_source("keyboard", teleop={"deadzone": 1.0})
     source = make_source("leader_arm", horizon=8, teleop={"max_lin_speed": 0.1}, channel="can3")
     assert source.horizon == 8 and source.device.config.channel == "can3" and not source.opened
+    keyboard = make_device("keyboard", keymap={"moves": {"u": (2, 1.0)}, "toggle_key": "t"})
+    keyboard.keys.press("u")
+    assert keyboard.keys.command().velocity.tolist() == [0, 0, 1, 0, 0, 0]
+    with pytest.raises(UserError, match="keyboard: KeyMap.moves"):
+        make_device("keyboard", keymap={"moves": {"u": (7, 1.0)}})
 
 
 def test_importing_the_devices_imports_no_device_library():
