@@ -172,3 +172,61 @@ class VirtualPiper:
         for m in range(6):
             foc = 0x40 if enabled[m] else 0x00
             self._send(0x261 + m, struct.pack(">HhbBH", 240, 30, 30, foc, 0))
+
+
+def dry_run(channel: str = "unisteer-dry-run", steps: int = 150) -> dict[str, float]:
+    """The driver, the safety layer and piper_sdk against a :class:`VirtualPiper`: connect, one
+    chunk of ``steps`` targets (5 cm along x at 30 Hz), 20 emergency stops and releases. Returns the
+    step period (ms: mean, p99, max), frames per step and the e-stop latency (ms, from the call to
+    the simulated arm having stopped: median, max). ``python -m unisteer.robots.virtual_piper``."""
+    import warnings
+
+    import numpy as np
+
+    from unisteer.robots.piper import PiperConfig, PiperRobot
+    from unisteer.robots.safety import SafeRobot, SafetyConfig
+
+    warnings.filterwarnings("ignore", "The 'bustype' argument is deprecated", DeprecationWarning)
+    with VirtualPiper(channel) as arm:
+        driver = PiperRobot(PiperConfig(can_name=channel, interface="virtual"))
+        safe = SafeRobot(driver, SafetyConfig())
+        safe.connect()
+        try:
+            here = safe.pose()
+            chunk = np.tile(here, (steps, 1))
+            chunk[:, 0] += np.linspace(0.0, 0.05, steps)
+            stamps: list[float] = []
+            inner = driver.step
+
+            def timed(target: Any) -> dict[str, Any]:
+                out = inner(target)
+                stamps.append(time.monotonic())
+                return out
+
+            driver.step = timed  # type: ignore[method-assign]
+            n0 = len(arm.frames)
+            safe.send_chunk(chunk)
+            driver.step = inner  # type: ignore[method-assign]
+            period = np.diff(stamps) * 1e3
+            frames = (len(arm.frames) - n0) / steps
+            latency = []
+            for _ in range(20):
+                t0 = time.monotonic()
+                safe.emergency_stop()
+                while not arm.estopped:
+                    time.sleep(0.0002)
+                latency.append((time.monotonic() - t0) * 1e3)
+                safe.release()
+                while arm.estopped:
+                    time.sleep(0.0002)
+        finally:
+            safe.disconnect()
+    return {"period_ms_mean": float(period.mean()), "period_ms_p99": float(np.percentile(period, 99)),
+            "period_ms_max": float(period.max()), "frames_per_step": frames,
+            "estop_ms_median": float(np.median(latency)), "estop_ms_max": float(np.max(latency))}
+
+
+if __name__ == "__main__":
+    import json
+
+    print(json.dumps({k: round(v, 3) for k, v in dry_run().items()}))
