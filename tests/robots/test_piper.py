@@ -174,3 +174,17 @@ def test_no_arm_or_no_port_is_one_line_robot_error():
     with pytest.raises(RobotError, match="cannot open the CAN port.*docs/real_robot.md") as err:
         PiperRobot(PiperConfig(can_name="unisteer-no-such-can")).connect()  # socketcan, checked
     assert "\n" not in str(err.value)
+
+
+def test_reconnecting_on_the_same_port_reuses_the_sdk_interface():
+    with VirtualPiper("piper-again") as arm:
+        robot = PiperRobot(_config("piper-again"))
+        robot.connect()
+        robot.disconnect()
+        with arm.lock:
+            arm.enabled = [False] * 6  # power-cycled in between
+        robot.connect()
+        try:
+            assert all(arm.enabled) and np.isfinite(robot.pose()).all()
+        finally:
+            robot.disconnect()

@@ -28,6 +28,8 @@ frame is encoded, sent, received and parsed by the SDK and python-can as on the 
 The SDK keeps one interface object per CAN port name (a singleton) and shares one message buffer
 between its send calls, so this driver serialises its calls with a lock; the emergency stop waits
 for that lock at most ``estop_lock_s`` and then sends anyway (a stop is never lost to a busy lock).
+``DisconnectPort`` closes the bus; the SDK's CAN-monitor and FPS threads (daemons) stay for the
+port's interface object and are reused by the next ``connect`` on that port.
 
 **Calibration** (:class:`PiperCalibration`): the task frame in the arm's base frame, and the TCP
 (the point between the fingertips the tasks command) relative to the flange the SDK reports.
