@@ -136,16 +136,32 @@ class FakePI0Pytorch(nn.Module):
         for step in range(num_steps):
             time = 1.0 + step * dt
             time_tensor = torch.tensor(time, dtype=torch.float32).expand(noise.shape[0])
-            v_t = self.denoise_step(state=state, prefix_pad_masks=prefix_pad_masks,
-                                    past_key_values=past_key_values, x_t=x_t, timestep=time_tensor)
+            v_t = self._denoise(state, prefix_pad_masks, past_key_values, x_t, time_tensor)
             x_t = x_t + dt * v_t
         return x_t
+
+    def _denoise(self, state, prefix_pad_masks, past_key_values, x_t, timestep):
+        return self.denoise_step(state=state, prefix_pad_masks=prefix_pad_masks,
+                                 past_key_values=past_key_values, x_t=x_t, timestep=timestep)
+
+
+class FakePI05Pytorch(FakePI0Pytorch):
+    """pi05's and smolvla's step: ``denoise_step(prefix_pad_masks, past_key_values, x_t, timestep)``,
+    no ``state`` argument (pi05 tokenises the state into the prefix; smolvla embeds it there), called
+    positionally as ``modeling_smolvla.py`` does. The state here is the fake's zero row."""
+
+    def denoise_step(self, prefix_pad_masks, past_key_values, x_t, timestep):
+        state = torch.zeros(prefix_pad_masks.shape[0], MAX_STATE, dtype=x_t.dtype)
+        return super().denoise_step(state, prefix_pad_masks, past_key_values, x_t, timestep)
+
+    def _denoise(self, state, prefix_pad_masks, past_key_values, x_t, timestep):
+        return self.denoise_step(prefix_pad_masks, past_key_values, x_t, timestep)
 
 
 class FakePI0Policy(nn.Module):
     """``PI0Policy``'s inference surface (see the module docstring)."""
 
-    def __init__(self, *, seed: int = 0, clones_cache: bool = True) -> None:
+    def __init__(self, *, seed: int = 0, clones_cache: bool = True, model_cls: type = FakePI0Pytorch) -> None:
         super().__init__()
         self.config = SimpleNamespace(
             chunk_size=CHUNK, max_action_dim=MAX_ACTION, max_state_dim=MAX_STATE, num_inference_steps=10,
@@ -154,7 +170,7 @@ class FakePI0Policy(nn.Module):
         )
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed)
-            self.model = FakePI0Pytorch(self.config, clones_cache=clones_cache)
+            self.model = model_cls(self.config, clones_cache=clones_cache)
             for p in self.model.parameters():
                 p.data.mul_(2.2)
 

@@ -11,6 +11,7 @@ from test_adapters_fakes import (
     CHUNK,
     MAX_ACTION,
     FakePI0Policy,
+    FakePI05Pytorch,
     FakePipeline,
     FakeUnnormalizer,
     make_obs,
@@ -88,6 +89,22 @@ def test_inversion_round_trip(method, iters, tol):
     res = invert(dec, a, cond, method=method, iters=iters, tol=tol)
     assert res.recon_mse.median() <= 1e-8, res.recon_mse
     assert res.converged.all() and (res.noise - z).abs().max() < 1e-4
+
+
+def test_pi05_and_smolvla_step_without_state():
+    """pi05 / smolvla call ``denoise_step(prefix_pad_masks, past_key_values, x_t, timestep)``
+    positionally: the capture binds it by its signature, the velocity hands back exactly those
+    arguments, and injection and the round trip (with per-sample early stopping) hold as for pi0."""
+    ad = _adapter(FakePI0Policy(model_cls=FakePI05Pytorch).double())
+    dec = ad.decoder()
+    cond = dec.encode(make_obs(B))
+    assert set(cond["prefix"].arguments) == {"prefix_pad_masks", "past_key_values"}
+    z = _noise(B, CHUNK, ACTION_DIM)
+    a = dec.decode(z, cond)
+    theirs = ad.policy.predict_action_chunk(make_preprocessor()(make_obs(B)), noise=ad.padded_noise(z))
+    torch.testing.assert_close(a, theirs, atol=1e-12, rtol=0)
+    res = invert(dec, a, cond, method="anderson", iters=30, tol=1e-10)
+    assert res.recon_mse.median() <= 1e-8 and res.converged.all() and (res.noise - z).abs().max() < 1e-4
 
 
 def test_padded_action_dims():
