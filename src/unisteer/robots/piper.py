@@ -101,6 +101,9 @@ class PiperConfig:
     calibration: PiperCalibration = field(default_factory=PiperCalibration)
     connect_timeout_s: float = 3.0
     """s to wait for the first feedback and for every motor to report enabled."""
+    enable_settle_s: float = 0.2
+    """s: the enable bits count only from low-speed feedback received this long after the enable
+    command (every motor has reported since: the SDK keeps the bits of an earlier connection)."""
     feedback_timeout_s: float = 0.25
     """s: end-pose feedback older than this is stale: ``pose()`` raises (never act on it)."""
     estop_lock_s: float = 0.05
@@ -184,21 +187,28 @@ class PiperRobot(RobotBase):
                              "see docs/real_robot.md, 'CAN set-up'") from None
         self._sdk = sdk
         self._stopped = False
+        opened = time.time()  # feedback from before this (an earlier connection) does not count
         deadline = time.monotonic() + cfg.connect_timeout_s
-        while not self._fresh(sdk.GetArmEndPoseMsgs().time_stamp):
+        while sdk.GetArmEndPoseMsgs().time_stamp <= opened:
             if time.monotonic() > deadline:
                 self._close_port()
                 raise RobotError(f"Piper on {cfg.interface}:{cfg.can_name}: no end-pose feedback within "
                                  f"{cfg.connect_timeout_s} s (powered on? CAN wired? bitrate?)")
-            time.sleep(0.01)
-        while not all(sdk.GetArmEnableStatus()):
+            time.sleep(0.005)
+        while True:  # as the SDK's demos: enable until every driver reports enabled
+            with self._lock:
+                sdk.EnableArm(7)
+            sent = time.time()
+            while sdk.GetArmLowSpdInfoMsgs().time_stamp <= sent + cfg.enable_settle_s \
+                    and time.monotonic() <= deadline:
+                time.sleep(0.005)
+            if sdk.GetArmLowSpdInfoMsgs().time_stamp > sent + cfg.enable_settle_s \
+                    and all(sdk.GetArmEnableStatus()):
+                break
             if time.monotonic() > deadline:
                 self._close_port()
                 raise RobotError(f"Piper on {cfg.interface}:{cfg.can_name}: the motors did not report "
                                  f"enabled within {cfg.connect_timeout_s} s")
-            with self._lock:
-                sdk.EnableArm(7)
-            time.sleep(0.02)
         self.last_width = int(sdk.GetArmGripperMsgs().gripper_state.grippers_angle)
         with self._lock:
             sdk.GripperCtrl(max(0, self.last_width), cfg.gripper_effort, 0x01, 0)
