@@ -224,3 +224,35 @@ def test_config_is_checked():
         SafetyConfig(max_step_translation=0.0)
     with pytest.raises(ValueError, match="gripper"):
         SafetyConfig(gripper_low=0.5, gripper_high=0.2)
+
+
+def test_a_stop_that_lands_inside_the_drivers_step_is_a_stop_not_a_driver_error():
+    """The latch is checked before each target; a stop arriving after that check is refused by the
+    driver itself (as the Piper driver does): the chunk ends as stopped, not as a failure."""
+    arm = FakeArm()
+    safe = _safe(arm)
+    inner = arm.step
+
+    def step(target):
+        if len(arm.sent) == 2:
+            safe.emergency_stop()  # "another thread", at the worst moment
+            raise EmergencyStopError("driver: stopped")
+        return inner(target)
+
+    arm.step = step
+    report = safe.send_chunk(np.tile(HOME, (5, 1)))
+    assert report.stopped == "estop" and report.steps == 2
+    assert safe.counters()["safety/driver_errors"] == 0 and safe.estopped
+
+
+def test_a_driver_that_stops_on_its_own_is_a_driver_error():
+    arm = FakeArm()
+    safe = _safe(arm)
+
+    def step(target):
+        raise EmergencyStopError("driver: stopped by its own fault handler")
+
+    arm.step = step
+    with pytest.raises(RobotError, match="driver failed"):
+        safe.send_chunk(HOME[None])
+    assert safe.estopped and safe.counters()["safety/driver_errors"] == 1

@@ -202,12 +202,15 @@ class SafeRobot:
                     if should_stop is not None and should_stop(info):
                         stopped = "requested"
                         break
-            except Exception as err:  # the driver failed mid-chunk: stop the arm, then report
-                self.counts["driver_errors"] += 1
-                self.last_error = f"{type(err).__name__}: {err}"
-                self.emergency_stop()
-                raise RobotError(
-                    f"driver failed during a chunk ({self.last_error}); emergency-stopped") from err
+            except Exception as err:
+                if isinstance(err, EmergencyStopError) and self._estop.is_set():
+                    stopped = "estop"  # the stop came between the check above and the driver's step
+                else:  # the driver failed mid-chunk (or stopped on its own): stop the arm, report
+                    self.counts["driver_errors"] += 1
+                    self.last_error = f"{type(err).__name__}: {err}"
+                    self.emergency_stop()
+                    raise RobotError(
+                        f"driver failed during a chunk ({self.last_error}); emergency-stopped") from err
             self.counts["chunks"] += 1
         sent_arr = np.stack(sent) if sent else np.zeros((0, chunk.shape[1]))
         return ChunkReport(len(sent), sent_arr, stopped, 0, info)
