@@ -256,3 +256,12 @@ def test_a_driver_that_stops_on_its_own_is_a_driver_error():
     with pytest.raises(RobotError, match="driver failed"):
         safe.send_chunk(HOME[None])
     assert safe.estopped and safe.counters()["safety/driver_errors"] == 1
+
+
+def test_late_control_periods_are_counted():
+    arm = FakeArm()
+    inner = arm.step
+    arm.step = lambda target: {**inner(target), "late": len(arm.sent) % 2 == 0}
+    safe = _safe(arm)
+    assert safe.send_chunk(np.tile(HOME, (5, 1))).late_steps == 2
+    assert safe.counters()["safety/late_steps"] == 2

@@ -186,7 +186,7 @@ class SafeRobot:
             self._holding = False
             if self.config.on_violation == "refuse":
                 self._refuse_if_violating(chunk)
-            sent, info, stopped = [], {}, ""
+            sent, info, stopped, late = [], {}, "", 0
             try:
                 for target in chunk:
                     if self._estop.is_set():
@@ -196,6 +196,7 @@ class SafeRobot:
                     for name in hit:
                         self.counts[f"clamped_{name}"] += 1
                     info = self.robot.step(safe)
+                    late += int(bool(info.get("late", False)))  # a real driver's paced period
                     sent.append(safe)
                     self.counts["steps"] += 1
                     self._last_command = self.robot.now()
@@ -213,7 +214,8 @@ class SafeRobot:
                         f"driver failed during a chunk ({self.last_error}); emergency-stopped") from err
             self.counts["chunks"] += 1
         sent_arr = np.stack(sent) if sent else np.zeros((0, chunk.shape[1]))
-        return ChunkReport(len(sent), sent_arr, stopped, 0, info)
+        self.counts["late_steps"] += late
+        return ChunkReport(len(sent), sent_arr, stopped, late, info)
 
     def _refuse_if_violating(self, chunk: np.ndarray) -> None:
         """Check the chunk against the measured pose and between consecutive targets (the pose the
@@ -298,9 +300,12 @@ class SafeRobot:
     def counters(self) -> dict[str, int]:
         """Every count of the layer, ``safety/<name>`` (clamped_<limit>, refused_chunks,
         refused_<limit>, refused_estopped, watchdog_holds, holds, emergency_stops,
-        estop_driver_errors, driver_errors, steps, chunks); the limits' counts are always present."""
+        estop_driver_errors, driver_errors, steps, chunks, late_steps: control periods a paced driver
+        started more than one period late). The limits' clamps, refused_chunks, watchdog_holds,
+        emergency_stops, driver_errors, steps, chunks and late_steps are always present; the others
+        once they happen."""
         keys = [f"clamped_{n}" for n in LIMITS] + ["refused_chunks", "watchdog_holds", "emergency_stops",
-                                                   "driver_errors", "steps", "chunks"]
+                                                   "driver_errors", "steps", "chunks", "late_steps"]
         out = {f"safety/{k}": 0 for k in keys}
         out.update({f"safety/{k}": int(v) for k, v in self.counts.items()})
         return dict(sorted(out.items()))
