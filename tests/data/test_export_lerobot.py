@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import torch
 
-from unisteer.adapt.checkpoint import path_in_run, save_checkpoint
+from unisteer.adapt.checkpoint import load_checkpoint, path_in_run, save_checkpoint
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.learner import actor_obs_spec, steered_policy
 from unisteer.adapt.run import policy_fingerprint
@@ -46,7 +46,14 @@ def _policy(*, images: bool) -> FlowMatchingPolicy:
     return p
 
 
-def _make_run(root: Path, *, images: bool = False, episodes=(3, 4), takeovers=((0, 1), (1, 1), (1, 2))):
+def _make_run(
+    root: Path,
+    *,
+    images: bool = False,
+    episodes=(3, 4),
+    takeovers=((0, 1), (1, 1), (1, 2)),
+    capacity: int = 100,
+):
     """A run directory with ``episodes`` chunks per episode; ``takeovers``: (episode, chunk) the
     human corrected. Returns the run dir and the truth per chunk, in order."""
     policy = _policy(images=images)
@@ -57,8 +64,8 @@ def _make_run(root: Path, *, images: bool = False, episodes=(3, 4), takeovers=((
     spec = actor_obs_spec(st)
     run = root / "run"
     run.mkdir()
-    rl = ReplayBuffer(100, spec, st.actor_noise_shape, seed=0)
-    itv = ReplayBuffer(100, spec, st.actor_noise_shape, seed=2)
+    rl = ReplayBuffer(capacity, spec, st.actor_noise_shape, seed=0)
+    itv = ReplayBuffer(capacity, spec, st.actor_noise_shape, seed=2)
     demo = DemoBuffer(
         100, spec, st.actor_noise_shape, chunk_shape=st.noise_shape, journal=run / "demo_buffer.journal"
     )
@@ -204,6 +211,25 @@ def test_image_run_writes_one_video_per_camera(tmp_path):
     np.testing.assert_allclose(ds.data["action"][: len(truth)], exe, atol=1e-5)
 
 
+def test_a_full_replay_ring_exports_its_last_chunks_in_order(tmp_path):
+    """capacity 5 for 7 chunks: the ring overwrote the 2 oldest; the export unrolls it from its
+    write position (the kept chunks in the order they ran), and the cut-off first episode and the
+    dropped takeover are reported."""
+    run, truth = _make_run(tmp_path, capacity=5)
+    rep = export_lerobot(run, tmp_path / "ds")
+    ds = read_dataset(tmp_path / "ds")
+    assert rep.rollout_rows_overwritten == 2 and rep.rollout_frames == 5 and rep.rollout_takeovers == 2
+    assert any("overwritten its 2 oldest" in note for note in rep.notes)
+    kept = truth[2:]
+    r = ds.data["source"] == 0
+    np.testing.assert_array_equal(ds.data["noise"][r], np.stack([t["z"] for t in kept]).reshape(5, -1))
+    np.testing.assert_allclose(
+        ds.data["action"][r], np.stack([t["executed"] for t in kept]).reshape(5, -1), atol=1e-5
+    )
+    assert ds.episodes["length"][:2] == [1, 4]  # the end of episode 0, then episode 1
+    assert rep.demo_frames == 3  # the journal keeps every correction
+
+
 def test_write_dataset_checks_its_frames(tmp_path):
     with pytest.raises(ValueError, match="expected"):
         Frames({"a": Feature("float32", (3,))}, {"a": np.zeros((4, 2), np.float32)}, [4], ["t"])
@@ -246,6 +272,16 @@ def test_bad_input_is_one_line_and_leaves_nothing(tmp_path, capsys, monkeypatch)
     assert main(["export", str(run), "--out", str(out)]) == 2
     assert "base policy" in capsys.readouterr().err and not out.exists()
     (tmp_path / "policy" / "config.moved").rename(tmp_path / "policy" / "config.json")
+    ck = load_checkpoint(run / "checkpoint.pt")
+    save_checkpoint({**ck, "fingerprint": "0" * 64}, run / "checkpoint.pt")
+    assert main(["export", str(run), "--out", str(out)]) == 2
+    assert "not the one the run steered" in capsys.readouterr().err and not out.exists()
+    save_checkpoint(
+        {k: v for k, v in ck.items() if k not in ("rl_buffer", "intervention_buffer")}, run / "checkpoint.pt"
+    )  # a DAgger run's checkpoint holds no noise-space buffers
+    assert main(["export", str(run), "--out", str(out)]) == 2
+    assert "keeps no noise-space buffers" in capsys.readouterr().err and not out.exists()
+    save_checkpoint(ck, run / "checkpoint.pt")
     # A failure while writing removes the partial dataset.
     import unisteer.data.export as export
 
