@@ -188,3 +188,20 @@ def test_reconnecting_on_the_same_port_reuses_the_sdk_interface():
             assert all(arm.enabled) and np.isfinite(robot.pose()).all()
         finally:
             robot.disconnect()
+
+
+def test_first_contact_check_reads_and_nudges_the_arm_up_and_back(capsys):
+    from unisteer.robots.piper import main
+
+    with VirtualPiper("piper-check") as arm:
+        with arm.lock:
+            start = list(arm.pose)
+            arm.joints_mdeg = [0, 90_000, -45_000, 0, 0, 0]
+        assert main(["--can", "piper-check", "--interface", "virtual", "--nudge-mm", "10",
+                     "--nudge-s", "0.2"]) == 0
+        with arm.lock:
+            end = list(arm.pose)
+    out = __import__("json").loads(capsys.readouterr().out)
+    assert out["end_pose"] == start and out["joints_deg"][1:3] == [90.0, -45.0]
+    assert abs(out["moved_m"] - 0.01) < 1e-5  # up 10 mm, measured through the feedback
+    assert end == start  # and back

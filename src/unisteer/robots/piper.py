@@ -334,3 +334,69 @@ class PiperRobot(RobotBase):
 
     def now(self) -> float:
         return time.monotonic()
+
+
+def check_arm(config: PiperConfig, *, nudge_m: float = 0.0, nudge_s: float = 1.0) -> dict[str, Any]:
+    """First contact (docs/real_robot.md, step 4): connect, read the end pose, joints and status,
+    optionally move ``nudge_m`` up and back (``nudge_s`` each way, behind a tight :class:`SafeRobot`:
+    5 mm and 0.05 rad per step, chunks with any violation refused), then disconnect (holding).
+    Returns what it read: ``end_pose`` (SDK units), ``pose`` (7, task frame), ``joints_deg`` (6),
+    ``status``, and with a nudge ``moved_m`` (the measured rise)."""
+    from unisteer.robots.safety import SafeRobot, SafetyConfig
+
+    limits = SafetyConfig(max_step_translation=0.005, max_step_rotation=0.05, on_violation="refuse",
+                          watchdog_s=0.3)
+    safe = SafeRobot(PiperRobot(config), limits)
+    driver: PiperRobot = safe.robot  # type: ignore[assignment]
+    safe.connect()
+    try:
+        out: dict[str, Any] = {
+            "end_pose": driver.end_pose(), "pose": [round(float(v), 6) for v in safe.pose()],
+            "joints_deg": [round(float(v), 3) for v in np.degrees(driver.joints())],
+            "status": driver.status(),
+        }
+        if nudge_m:
+            here = safe.pose()
+            n = max(2, round(nudge_s * driver.control_hz))
+            up = np.tile(here, (n, 1))
+            up[:, 2] += np.linspace(0.0, nudge_m, n + 1)[1:]
+            safe.send_chunk(up)
+            time.sleep(0.2)
+            out["moved_m"] = round(float(safe.pose()[2] - here[2]), 6)
+            down = np.tile(here, (n, 1))
+            down[:, 2] += np.linspace(nudge_m, 0.0, n + 1)[1:]  # ends at the start pose
+            safe.send_chunk(down)
+        return out
+    finally:
+        safe.disconnect()
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m unisteer.robots.piper [--can can0] [--nudge-mm 10]``: :func:`check_arm`, as JSON."""
+    import argparse
+    import json
+    import sys
+
+    p = argparse.ArgumentParser(prog="python -m unisteer.robots.piper", description=check_arm.__doc__)
+    p.add_argument("--can", default="can0", help="CAN port (ip link)")
+    p.add_argument("--interface", default="socketcan", help="python-can interface (virtual: no arm)")
+    p.add_argument("--speed", type=int, default=20, help="MotionCtrl_2 speed percent (0..100)")
+    p.add_argument("--nudge-mm", type=float, default=0.0, help="move this far up and back (0: do not move)")
+    p.add_argument("--nudge-s", type=float, default=1.0, help="seconds for each way of the nudge")
+    args = p.parse_args(argv)
+    if not 0 <= args.nudge_mm <= 50:
+        p.error("--nudge-mm must be in 0..50")
+    if not 0.1 <= args.nudge_s <= 10:
+        p.error("--nudge-s must be in 0.1..10")
+    try:
+        out = check_arm(PiperConfig(can_name=args.can, interface=args.interface, speed_percent=args.speed),
+                        nudge_m=args.nudge_mm / 1000, nudge_s=args.nudge_s)
+    except (RobotError, ValueError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
