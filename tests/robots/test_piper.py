@@ -205,3 +205,14 @@ def test_first_contact_check_reads_and_nudges_the_arm_up_and_back(capsys):
     assert out["end_pose"] == start and out["joints_deg"][1:3] == [90.0, -45.0]
     assert abs(out["moved_m"] - 0.01) < 1e-5  # up 10 mm, measured through the feedback
     assert end == start  # and back
+
+
+def test_disconnect_with_stale_feedback_commands_nothing_and_still_closes():
+    with VirtualPiper("piper-stale-close") as arm:
+        robot = PiperRobot(_config("piper-stale-close", feedback_timeout_s=0.05))
+        robot.connect()
+        arm.silent = True
+        time.sleep(0.1)
+        n = len(_frames(arm, 0x154))
+        robot.disconnect()  # no hold on a stale pose, no exception
+        assert not robot.connected and len(_frames(arm, 0x154)) == n

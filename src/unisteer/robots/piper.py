@@ -37,6 +37,7 @@ port's interface object and are reused by the next ``connect`` on that port.
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -52,6 +53,8 @@ from unisteer.robots.frames import (
     rotvec_from_matrix,
 )
 from unisteer.robots.protocol import CONTROL_HZ, EmergencyStopError, Pacer, RobotBase, RobotError
+
+log = logging.getLogger(__name__)
 
 UM_PER_M = 1e6
 """piper_sdk's position unit is 0.001 mm = 1e-6 m."""
@@ -85,7 +88,8 @@ class PiperConfig:
     can_name: str = "can0"
     """CAN port name (``ip link``), or the virtual channel's name."""
     interface: str = "socketcan"
-    """python-can interface: ``socketcan`` on the robot, ``virtual`` for the simulated Piper."""
+    """python-can interface: ``socketcan`` on the robot, ``virtual`` for the simulated Piper. The
+    feedback's freshness is judged by the frames' timestamps, which both give in ``time.time()``."""
     bitrate: int = 1_000_000
     """bit/s; the Piper's CAN bus runs at 1 Mbit/s."""
     judge_flag: bool | None = None
@@ -222,7 +226,10 @@ class PiperRobot(RobotBase):
             return
         try:
             if not self._stopped:
-                self.hold()
+                try:
+                    self.hold()
+                except RobotError as err:  # stale feedback: command nothing, still close the port
+                    log.warning("Piper: no hold on disconnect (%s)", err)
             if self.config.disable_on_disconnect:
                 with self._lock:
                     self._sdk.DisableArm(7)
