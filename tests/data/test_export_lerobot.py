@@ -53,9 +53,11 @@ def _make_run(
     episodes=(3, 4),
     takeovers=((0, 1), (1, 1), (1, 2)),
     capacity: int = 100,
+    late: bool = False,
 ):
     """A run directory with ``episodes`` chunks per episode; ``takeovers``: (episode, chunk) the
-    human corrected. Returns the run dir and the truth per chunk, in order."""
+    human corrected; ``late``: a takeover's RL rows are added after the next policy chunk's, as
+    the asynchronous learner adds them. Returns the run dir and the truth per chunk, in order."""
     policy = _policy(images=images)
     policy.save(root / "policy")
     extra = {"obs_mode": "image", "actor_obs": "cnn"} if images else {}
@@ -81,7 +83,7 @@ def _make_run(
                 obs[cam] = np.clip(base + 1.5 * (xx + k * yy)[..., None], 0, 255).astype(np.uint8)
         return obs
 
-    truth = []
+    truth, pending = [], []
     for e, n in enumerate(episodes):
         obs = observe()
         for c in range(n):
@@ -100,8 +102,7 @@ def _make_run(
                 res = st.invert(chunk[None], cond, method="fixed_point", iters=8)
                 target, err = res.noise.clamp(-2, 2)[0].float(), float(res.recon_mse[0])
                 row.update(z=res.noise[0].float().numpy(), human=chunk, target=target.numpy(), error=err)
-                rl.add(a_obs, res.noise[0].float(), reward, n_obs, **flags)
-                itv.add(a_obs, res.noise[0].float(), reward, n_obs, **flags)
+                pending.append((a_obs, res.noise[0].float(), reward, n_obs, flags))
                 demo.add(
                     a_obs,
                     target,
@@ -115,8 +116,16 @@ def _make_run(
             else:
                 rl.add(a_obs, z[0], reward, n_obs, **flags)
                 row["executed"] = proposed[:EXEC]
+            if not late or not row["takeover"]:
+                for p_obs, p_z, p_r, p_next, p_flags in pending:
+                    rl.add(p_obs, p_z, p_r, p_next, **p_flags)
+                    itv.add(p_obs, p_z, p_r, p_next, **p_flags)
+                pending.clear()
             truth.append(row)
             obs = nxt
+    for p_obs, p_z, p_r, p_next, p_flags in pending:
+        rl.add(p_obs, p_z, p_r, p_next, **p_flags)
+        itv.add(p_obs, p_z, p_r, p_next, **p_flags)
     demo.journal.close()
     save_checkpoint(
         {
@@ -228,6 +237,22 @@ def test_a_full_replay_ring_exports_its_last_chunks_in_order(tmp_path):
     )
     assert ds.episodes["length"][:2] == [1, 4]  # the end of episode 0, then episode 1
     assert rep.demo_frames == 3  # the journal keeps every correction
+
+
+def test_rows_added_out_of_order_are_put_back_in_the_order_they_ran(tmp_path):
+    """The asynchronous learner appends a takeover's RL row after later chunks: the export chains
+    the rows by observation (``obs == previous next_obs``), so the episodes come out whole."""
+    run, truth = _make_run(tmp_path, late=True)
+    state = load_checkpoint(run / "checkpoint.pt")["rl_buffer"]
+    stored = np.asarray(state["data"]["z"])[: len(truth)].reshape(len(truth), -1)
+    chrono = np.stack([t["z"] for t in truth]).reshape(len(truth), -1)
+    assert not np.array_equal(stored, chrono)  # the buffer really holds them out of order
+    rep = export_lerobot(run, tmp_path / "ds")
+    ds = read_dataset(tmp_path / "ds")
+    r = ds.data["source"] == 0
+    np.testing.assert_array_equal(ds.data["noise"][r], chrono)
+    np.testing.assert_array_equal(ds.data["is_intervention"][r], [t["takeover"] for t in truth])
+    assert ds.episodes["length"][:2] == [3, 4] and rep.rollout_takeovers == rep.demo_rows_matched == 3
 
 
 def test_write_dataset_checks_its_frames(tmp_path):

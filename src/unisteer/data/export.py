@@ -20,6 +20,7 @@ anything is written; the dataset is written to a temporary sibling of ``out`` an
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -58,6 +59,11 @@ class ExportReport:
     notes: list[str] = field(default_factory=list)
 
 
+def _digest(row: np.ndarray) -> bytes:
+    """A 16-byte key for the bytes of one row (camera frames make rows tens of kB)."""
+    return hashlib.blake2b(row.tobytes(), digest_size=16).digest()
+
+
 def _row_keys(data: dict[str, np.ndarray], obs_keys: list[str], with_z: bool) -> list[bytes]:
     """One byte string per row identifying the transition (observations, reward, flags, z)."""
     n = len(data["reward"])
@@ -69,7 +75,7 @@ def _row_keys(data: dict[str, np.ndarray], obs_keys: list[str], with_z: bool) ->
     for k in ("reward", "terminated") + (("z",) if with_z else ()):
         cols.append(np.ascontiguousarray(data[k]).view(np.uint8).reshape(n, -1))
     flat = np.concatenate(cols, axis=1)
-    return [row.tobytes() for row in flat]
+    return [_digest(row) for row in flat]
 
 
 def _buffer_rows(state: dict[str, Any]) -> tuple[dict[str, np.ndarray], int]:
@@ -83,23 +89,50 @@ def _buffer_rows(state: dict[str, Any]) -> tuple[dict[str, np.ndarray], int]:
     return data, int(state["num_added"]) - size
 
 
-def _episodes(data: dict[str, np.ndarray], obs_keys: list[str]) -> list[int]:
-    """Lengths of the runs of rows that form one episode: a new one starts after a terminated or
-    truncated row, and wherever a row's observation is not the previous row's next observation."""
+def _obs_bytes(data: dict[str, np.ndarray], prefix: str, obs_keys: list[str]) -> list[bytes]:
+    n = len(data["reward"])
+    parts = [np.ascontiguousarray(data[f"{prefix}/{k}"]).reshape(n, -1).view(np.uint8) for k in obs_keys]
+    flat = np.concatenate(parts, axis=1) if parts else np.zeros((n, 0), np.uint8)
+    return [_digest(row) for row in flat]
+
+
+def _chains(data: dict[str, np.ndarray], obs_keys: list[str]) -> tuple[np.ndarray, list[int]]:
+    """The rows in the order they ran, and the lengths of the episodes they form.
+
+    Row ``j`` follows row ``i`` when ``i`` did not end its episode (``terminated`` / ``truncated``)
+    and ``obs[j] == next_obs[i]`` (bit for bit: both were stored from the same arrays). The rows
+    are chained so, whatever order the buffer holds them in (the asynchronous learner adds a
+    takeover's row once its inversion has run, after later chunks; a full ring starts mid-run);
+    each chain is one episode, or the part of one the buffer kept. Chains come in the buffer
+    order of their first row. Returns ``(order, lengths)``, ``order`` a permutation of the rows."""
     n = len(data["reward"])
     if n == 0:
-        return []
-    if n == 1:
-        return [1]
-    cut = np.zeros(n, bool)
-    cut[0] = True
+        return np.zeros(0, np.int64), []
+    obs, nxt = _obs_bytes(data, "obs", obs_keys), _obs_bytes(data, "next_obs", obs_keys)
     done = data["terminated"].astype(bool) | data["truncated"].astype(bool)
-    cut[1:] |= done[:-1]
-    for k in obs_keys:
-        a, b = data[f"obs/{k}"][1:].reshape(n - 1, -1), data[f"next_obs/{k}"][:-1].reshape(n - 1, -1)
-        cut[1:] |= (a != b).any(axis=1)
-    starts = np.flatnonzero(cut).tolist() + [n]
-    return [b - a for a, b in zip(starts[:-1], starts[1:], strict=True)]
+    by_obs: dict[bytes, list[int]] = {}
+    for j, key in enumerate(obs):
+        by_obs.setdefault(key, []).append(j)
+    succ = np.full(n, -1, np.int64)
+    has_pred = np.zeros(n, bool)
+    for i in range(n):
+        if done[i]:
+            continue
+        for j in by_obs.get(nxt[i], []):
+            if j != i and not has_pred[j]:
+                succ[i], has_pred[j] = j, True
+                break
+    order, lengths, seen = [], [], np.zeros(n, bool)
+    for head in [i for i in range(n) if not has_pred[i]] + list(range(n)):  # then any cycle's rows
+        length, i = 0, head
+        while i >= 0 and not seen[i]:
+            seen[i] = True
+            order.append(i)
+            length += 1
+            i = int(succ[i])
+        if length:
+            lengths.append(length)
+    return np.asarray(order, np.int64), lengths
 
 
 class _Run:
@@ -261,7 +294,8 @@ def collect(run_dir: str | Path) -> tuple[Frames, ExportReport, _Run]:
         for i, k in enumerate(_row_keys(run.demo, keys, with_z=False)):
             demo_by_key.setdefault(k, []).append(i)
 
-    rl, n = run.rl, len(run.rl["reward"])
+    order, rl_lengths = _chains(run.rl, keys)
+    rl, n = {k: v[order] for k, v in run.rl.items()}, len(order)
     if n:
         takeover = np.array([k in run.takeover_keys for k in _row_keys(rl, keys, with_z=True)], bool)
         executed = run.decode(rl)
@@ -291,13 +325,14 @@ def collect(run_dir: str | Path) -> tuple[Frames, ExportReport, _Run]:
                 source=0,
             )
         )
-        lens = _episodes(rl, keys)
+        lens = rl_lengths
         lengths += lens
         tasks += [run.cfg.task] * len(lens)
         report.rollout_episodes, report.rollout_frames = len(lens), n
         report.rollout_takeovers = int(takeover.sum())
     if run.demo is not None:
-        d, m = run.demo, len(run.demo["reward"])
+        d_order, lens = _chains(run.demo, keys)
+        d, m = {k: v[d_order] for k, v in run.demo.items()}, len(d_order)
         parts.append(
             _frames_of(
                 run,
@@ -310,7 +345,6 @@ def collect(run_dir: str | Path) -> tuple[Frames, ExportReport, _Run]:
                 source=1,
             )
         )
-        lens = _episodes(d, keys)
         lengths += lens
         tasks += [run.cfg.task] * len(lens)
         report.demo_episodes, report.demo_frames = len(lens), m
