@@ -221,9 +221,9 @@ def test_image_run_writes_one_video_per_camera(tmp_path):
 
 
 def test_a_full_replay_ring_exports_its_last_chunks_in_order(tmp_path):
-    """capacity 5 for 7 chunks: the ring overwrote the 2 oldest; the export unrolls it from its
-    write position (the kept chunks in the order they ran), and the cut-off first episode and the
-    dropped takeover are reported."""
+    """capacity 5 for 7 chunks: the ring overwrote the 2 oldest and holds the newest first; the
+    kept chunks come out in the order they ran, the cut-off first episode as its own episode, and
+    the overwritten rows are reported."""
     run, truth = _make_run(tmp_path, capacity=5)
     rep = export_lerobot(run, tmp_path / "ds")
     ds = read_dataset(tmp_path / "ds")
