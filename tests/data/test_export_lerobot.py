@@ -196,6 +196,12 @@ def test_export_reads_back_as_the_run_stored_it(tmp_path):
     np.testing.assert_allclose(ds.stats["action"]["mean"], d["action"].astype(np.float64).mean(0), rtol=1e-6)
     assert ds.stats["index"]["count"] == [n + m]
     assert len(info["features"]["action"]["names"]) == EXEC * A
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    schema = pq.read_schema(out / "data/chunk-000/file-000.parquet")  # as datasets' Sequence(length=n)
+    assert schema.field("action").type == pa.list_(pa.float32(), EXEC * A)
+    assert schema.field("is_intervention").type == pa.bool_() and schema.field("index").type == pa.int64()
 
 
 def test_image_run_writes_one_video_per_camera(tmp_path):

@@ -14,8 +14,9 @@ The layout (LeRobot's ``lerobot/datasets/utils.py``, ``CODEBASE_VERSION = "v3.0"
 
 Everything fits one chunk and one file per kind here (a run's buffers are far below LeRobot's 100 MB
 data-file and 200 MB video-file limits; :func:`write_dataset` refuses more than ``chunks_size``
-files, which never happens with one file). Vectors are ``list<float32>`` (or the feature's dtype)
-columns of fixed length, scalars plain columns, as ``datasets.Sequence`` / ``Value`` store them.
+files, which never happens with one file). Vectors are ``fixed_size_list<float32>[n]`` (or the
+feature's dtype), scalars plain columns: the Arrow types of ``datasets.Sequence(length=n)`` /
+``Value``, the features LeRobot builds from ``info.json``.
 Videos are H.264 (``libx264``, ``yuv420p``) from the ffmpeg that ``imageio-ffmpeg`` ships; LeRobot
 writes AV1 by default and decodes both.
 
@@ -125,7 +126,7 @@ def _arrow_column(x: np.ndarray, ft: Feature) -> Any:
         return pa.array(np.asarray(x).reshape(-1), type=typ)
     width = int(np.prod(ft.shape))
     flat = pa.array(np.ascontiguousarray(x).reshape(-1), type=typ)
-    return pa.FixedSizeListArray.from_arrays(flat, width).cast(pa.list_(typ))
+    return pa.FixedSizeListArray.from_arrays(flat, width)  # datasets' Sequence(length=n): pa.list_(t, n)
 
 
 def _encode_video(path: Path, frames: np.ndarray, fps: float) -> None:
