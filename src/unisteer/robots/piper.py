@@ -373,6 +373,7 @@ def check_arm(config: PiperConfig, *, nudge_m: float = 0.0, nudge_s: float = 1.0
             down = np.tile(here, (n, 1))
             down[:, 2] += np.linspace(nudge_m, 0.0, n + 1)[1:]  # ends at the start pose
             safe.send_chunk(down)
+            time.sleep(0.2)  # let it settle before the hold of disconnect
         return out
     finally:
         safe.disconnect()
