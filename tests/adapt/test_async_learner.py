@@ -106,10 +106,14 @@ def test_pacer_holds_the_period_and_restarts_after_a_late_step(monkeypatch):
     monkeypatch.setattr("unisteer.adapt.asynchronous.time.sleep",
                         lambda s: clock.__setitem__(0, clock[0] + s))
     pacer = Pacer(10.0)
-    for work in (0.02, 0.03, 0.25, 0.01, 0.0):  # the third step's work overruns the 0.1 s period
-        pacer.wait()
+    # the third step's work overruns the 0.1 s period by 1.5 periods, the fifth's by a fraction
+    for work in (0.02, 0.03, 0.25, 0.01, 0.13, 0.0, 0.0):
+        pacer.wait(boundary=work == 0.01)
         clock[0] += work
-    assert np.allclose(pacer.periods, [0.1, 0.1, 0.25, 0.1])  # late: at once, then a full period again
+    # late by a period or more: at once, then a full period again; by less: the schedule holds
+    assert np.allclose(pacer.periods, [0.1, 0.1, 0.25, 0.1, 0.13, 0.07])
+    assert pacer.boundary == [False, False, True, False, False, False]
+    assert pacer.stats(4)["steps"] == 2 and np.isclose(pacer.stats()["max_ms"], 250)
 
 
 def test_async_run_learns_while_acting_journals_before_ack_and_keeps_the_utd(tmp_path, base_policy,

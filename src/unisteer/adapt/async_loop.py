@@ -90,7 +90,7 @@ class AsyncAdaptation(Adaptation):
         self.submitted = self.acked = 0  # corrections handed to the learner / journaled
         self.rl_rows_submitted = self.chunks_credited = 0
         self._restored_pending: list[str] = []
-        self._loads = 0
+        self._loads = self._round_period0 = 0
         self._staleness: list[int] = []
 
     def _extra_state(self) -> dict[str, Any]:
@@ -167,7 +167,7 @@ class AsyncAdaptation(Adaptation):
             if done[0] < n:
                 self.pacer.wait()
 
-        self.pacer.wait()
+        self.pacer.wait(boundary=True)
         return execute_chunk(self.env, actions, on_step=on_step)
 
     def _episode(self, rs: RoundStats, *, pure: bool, bar: tqdm) -> None:
@@ -239,8 +239,7 @@ class AsyncAdaptation(Adaptation):
     # ------------------------------------------------------------------ rounds and the run
     def _play_round(self, rs: RoundStats, bar: tqdm) -> None:
         self._loads, self._staleness = 0, []
-        if self.pacer is not None:
-            self.pacer.periods = []
+        self._round_period0 = len(self.pacer.periods) if self.pacer is not None else 0
         self.learner.resume()
         try:
             super()._play_round(rs, bar)
@@ -259,7 +258,8 @@ class AsyncAdaptation(Adaptation):
                "async/update_steps": float(self.learner.steps_done),
                "async/acked_corrections": float(self.acked)}
         if self.pacer is not None:
-            out.update({f"async/step_period_{k}": v for k, v in self.pacer.stats().items() if k != "steps"})
+            stats = self.pacer.stats(self._round_period0)
+            out.update({f"async/step_period_{k}": v for k, v in stats.items() if k != "steps"})
         return out
 
     def run(self, *, max_rounds: int | None = None) -> dict[str, Any]:

@@ -147,21 +147,26 @@ class LockedBuffer:
 
 class Pacer:
     """Real-time pacing of control steps at ``hz``: :meth:`wait` sleeps until the next tick and
-    records the period since the previous step (seconds). A late step fires at once and the
-    schedule restarts from it (no burst of catch-up steps); :meth:`restart` begins an episode."""
+    records the period since the previous step (seconds) in ``periods``, and in ``boundary``
+    whether that step began a chunk (the period then holds the chunk-boundary work: weights, actor,
+    decoder, the human). A late step fires at once; late by less than a period, the schedule holds
+    (the next period is shorter by as much), late by a period or more, it restarts from that step
+    (no burst of catch-up steps). :meth:`restart` begins an episode (the pause between episodes is
+    no period)."""
 
     def __init__(self, hz: float) -> None:
         if not hz > 0:
             raise ValueError(f"pacing rate must be > 0 Hz, got {hz}")
         self.period = 1.0 / hz
         self.periods: list[float] = []
+        self.boundary: list[bool] = []
         self._next: float | None = None
         self._last: float | None = None
 
     def restart(self) -> None:
         self._next = self._last = None
 
-    def wait(self) -> None:
+    def wait(self, *, boundary: bool = False) -> None:
         now = time.perf_counter()
         if self._next is not None and now < self._next:
             time.sleep(self._next - now)
@@ -169,14 +174,19 @@ class Pacer:
                 pass
         if self._last is not None:
             self.periods.append(now - self._last)
+            self.boundary.append(boundary)
         self._last = now
-        self._next = (now if self._next is None or now > self._next else self._next) + self.period
+        # A step late by less than a period keeps the schedule (the next wait is that much shorter,
+        # so sleep overshoot does not accumulate into a slower clock); a missed tick restarts it.
+        restart = self._next is None or now >= self._next + self.period
+        self._next = (now if restart else self._next) + self.period
 
-    def stats(self) -> dict[str, float]:
-        """``p50`` / ``p99`` / ``max`` step period in ms and the step count (empty before 2 steps)."""
-        if not self.periods:
+    def stats(self, start: int = 0) -> dict[str, float]:
+        """``p50`` / ``p99`` / ``max`` step period in ms and the step count, over the periods from
+        index ``start`` on (empty before 2 steps)."""
+        if len(self.periods) <= start:
             return {}
-        a = np.asarray(self.periods) * 1e3
+        a = np.asarray(self.periods[start:]) * 1e3
         return {"p50_ms": float(np.median(a)), "p99_ms": float(np.quantile(a, 0.99)),
                 "max_ms": float(a.max()), "steps": float(len(a))}
 
@@ -205,6 +215,7 @@ class BackgroundLearner:
         self._paused = True  # created paused: jobs run, update steps wait for resume()
         self.error: BaseException | None = None
         self.steps_done = 0
+        self.busy_seconds = 0.0  # wall time inside update steps (the learner thread's)
         self._unpublished = 0
         self._thread = threading.Thread(target=self._loop, name="unisteer-learner", daemon=True)
 
@@ -318,7 +329,9 @@ class BackgroundLearner:
 
     def _step(self, kind: str) -> Callable[[], None]:
         def run() -> None:
+            start = time.perf_counter()
             self.steps[kind]()
+            self.busy_seconds += time.perf_counter() - start
             self.steps_done += 1
             self._unpublished += 1
             if self._unpublished >= self.publish_every:
