@@ -54,13 +54,14 @@ def _make_run(
     takeovers=((0, 1), (1, 1), (1, 2)),
     capacity: int = 100,
     late: bool = False,
+    actor_obs: str = "cnn",
 ):
     """A run directory with ``episodes`` chunks per episode; ``takeovers``: (episode, chunk) the
     human corrected; ``late``: a takeover's RL rows are added after the next policy chunk's, as
     the asynchronous learner adds them. Returns the run dir and the truth per chunk, in order."""
     policy = _policy(images=images)
     policy.save(root / "policy")
-    extra = {"obs_mode": "image", "actor_obs": "cnn"} if images else {}
+    extra = {"obs_mode": "image", "actor_obs": actor_obs} if images else {}
     cfg = AdaptConfig(execute_steps=EXEC, **extra)
     st = steered_policy(cfg, policy)
     spec = actor_obs_spec(st)
@@ -224,6 +225,20 @@ def test_image_run_writes_one_video_per_camera(tmp_path):
         assert ds.episodes[f"videos/{key}/to_timestamp"][-1] == pytest.approx(len(want) / ds.info["fps"])
     exe = np.stack([t["executed"] for t in truth]).reshape(len(truth), -1)
     np.testing.assert_allclose(ds.data["action"][: len(truth)], exe, atol=1e-5)
+
+
+def test_image_run_with_the_prefix_view_exports_the_prefix_not_video(tmp_path):
+    run, truth = _make_run(tmp_path, images=True, episodes=(2, 2), takeovers=((0, 1),), actor_obs="prefix")
+    rep = export_lerobot(run, tmp_path / "ds")
+    ds = read_dataset(tmp_path / "ds")
+    assert check_dataset(ds) == [] and rep.videos == [] and ds.videos == {}
+    assert any("prefix embedding" in note for note in rep.notes)
+    assert ds.info["features"]["observation.cond"]["shape"] == [16]
+    assert ds.info["features"]["observation.state"]["names"][0] == "tcp_x"
+    exe = np.stack([t["executed"] for t in truth]).reshape(len(truth), -1)
+    np.testing.assert_allclose(
+        ds.data["action"][: len(truth)], exe, atol=1e-5
+    )  # decoded from the stored cond
 
 
 def test_a_full_replay_ring_exports_its_last_chunks_in_order(tmp_path):
