@@ -126,13 +126,16 @@ def correction_records(run_dir: Path) -> list[bytes]:
 def metrics_without_timing(run_dir: Path) -> list[dict[str, Any]]:
     """The run's metric records without their timing fields (keys with ``seconds``) and without
     the ``resume`` records (the counters of what each resume moved aside; a straight run has none)."""
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    return [{k: v for k, v in r.items() if "seconds" not in k} for r in rows if r.get("kind") != "resume"]
+    return [{k: v for k, v in r.items() if "seconds" not in k} for r in all_metrics(run_dir)
+            if r.get("kind") != "resume"]
 
 
 def all_metrics(run_dir: Path) -> list[dict[str, Any]]:
-    """Every metric record of the run, timing fields included."""
-    return [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    """Every metric record of the run, timing fields included (without the file's header and the
+    records' checksums: :func:`unisteer.adapt.metrics.read_metrics`)."""
+    from unisteer.adapt.metrics import read_metrics
+
+    return read_metrics(run_dir)
 
 
 def resume_rounds(run_dir: Path) -> list[int]:
@@ -145,10 +148,10 @@ def resume_rounds(run_dir: Path) -> list[int]:
 def resume_records(run_dir: Path) -> dict[str, int]:
     """Totals of the run's ``resume`` metric records: how many, and the torn records and bytes and
     the correction records they moved aside."""
-    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
-    rows = [r for r in rows if r.get("kind") == "resume"]
-    return {"records": len(rows), **{k: sum(r[f"resume/{k}"] for r in rows)
-                                     for k in ("torn_records", "torn_bytes", "set_aside_records")}}
+    rows = [r for r in all_metrics(run_dir) if r.get("kind") == "resume"]
+    return {"records": len(rows), **{k: sum(r.get(f"resume/{k}", 0) for r in rows)
+                                     for k in ("torn_records", "torn_bytes", "set_aside_records",
+                                               "metrics_torn_records", "metrics_torn_bytes")}}
 
 
 def compare(straight: Path, killed: Path) -> dict[str, Any]:

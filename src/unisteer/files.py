@@ -94,6 +94,21 @@ def unseal(obj: Any) -> dict[str, Any] | None:
     return {k: v for k, v in obj.items() if k != CRC_KEY}
 
 
+def parse_json(path: Path, raw: bytes) -> Any:
+    """``raw`` (the bytes of ``path``) parsed as UTF-8 JSON; ``ValueError`` with a one-line message
+    naming the file and the byte offset where it stops being valid (the file is not touched)."""
+    try:
+        text = raw.decode()
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{path}: not UTF-8 text (byte {err.start}); the file was left as it is") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as err:
+        at = len(text[: err.pos].encode())
+        raise ValueError(f"{path}: not valid JSON at byte {at} ({err.msg}); "
+                         "the file was left as it is") from None
+
+
 # ---------------------------------------------------------------- framed records
 def next_frame(
     raw: bytes, pos: int, frame_end: FrameEnd, marker: bytes, *, after: bool = False

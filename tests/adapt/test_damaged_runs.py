@@ -1,7 +1,8 @@
 """Resuming a damaged run directory fails with one line naming the file, and changes nothing on disk.
 
 The corruption table of issue 13: a journal cut short, random bytes in the middle of the journal,
-half a checkpoint, a garbage ``config.json``, a crafted pickle as the checkpoint.
+half a checkpoint, a garbage or edited ``config.json``, a crafted pickle as the checkpoint; and the
+``metrics.jsonl`` format (a torn final record moved aside byte for byte, version-1 files still read).
 """
 
 from __future__ import annotations
@@ -72,6 +73,11 @@ def _garbage_config(d):
     (d / "config.json").write_text('{"task": "pick_spo')
 
 
+def _edited_config(d):
+    p = d / "config.json"
+    p.write_text(p.read_text().replace('"seed": 4', '"seed": 5'))
+
+
 def _crafted_checkpoint(d):
     torch.save({"config": {}, "state": {}, "agent": _Payload(d.parent / "pwned")}, d / "checkpoint.pt")
 
@@ -81,7 +87,8 @@ CASES = {
     "random bytes mid-journal": (_scramble_journal, JournalError, "corrupt record at byte"),
     "random bytes mid-metrics": (_scramble_metrics, MetricsError, "metrics.jsonl: corrupt record at byte"),
     "half checkpoint": (_half_checkpoint, CheckpointError, "checkpoint.pt"),
-    "garbage config": (_garbage_config, ValueError, "config.json"),
+    "garbage config": (_garbage_config, ValueError, "config.json: not valid JSON at byte 9"),
+    "edited config": (_edited_config, ValueError, "config.json: checksum mismatch"),
     "crafted pickle": (_crafted_checkpoint, CheckpointError, "checkpoint.pt"),
 }
 
@@ -114,3 +121,30 @@ def test_config_check_fills_new_fields_with_defaults_and_names_differences(tmp_p
         RunBase._check_same_config(me, {**CFG.to_dict(), "noise_bound": 4.0}, tmp_path / "config.json")
     with pytest.raises(RunDirError, match="not an adaptation config"):
         RunBase._check_same_config(me, {"bogus": 1}, tmp_path / "config.json")
+
+
+def test_metrics_file_torn_tail_moves_aside_and_version_1_still_reads(tmp_path):
+    from unisteer.adapt.metrics import MetricLogger, read_metrics, set_aside_metrics
+
+    log = MetricLogger(tmp_path)
+    log.log("round", {"round": 1, "env_steps": 10})
+    log.close()
+    path = tmp_path / "metrics.jsonl"
+    clean = path.read_bytes()
+    assert clean.startswith(b'{"format": "unisteer-metrics/2"') and read_metrics(tmp_path) == [
+        {"kind": "round", "round": 1, "env_steps": 10}]
+    torn = b'{"kind": "round", "ro'  # a write killed mid-line
+    path.write_bytes(clean + torn)
+    with pytest.raises(MetricsError, match="torn final record at byte"):
+        MetricLogger(tmp_path)  # never appended to past a torn record
+    assert set_aside_metrics(path, len(clean)) == (None, "metrics.jsonl.torn-1", 21)
+    assert path.read_bytes() == clean and (tmp_path / "metrics.jsonl.torn-1").read_bytes() == torn
+    path.write_bytes(clean.replace(b'"round": 1', b'"round": 2'))  # valid JSON, wrong checksum
+    with pytest.raises(MetricsError, match="corrupt record at byte"):
+        read_metrics(tmp_path)
+    path.write_text('{"kind": "round", "round": 1}\n')  # version 1: no header, no checksums
+    log = MetricLogger(tmp_path)
+    log.log("eval", {"round": 1})
+    log.close()
+    assert [r["kind"] for r in read_metrics(tmp_path)] == ["round", "eval"]
+    assert b"crc32" not in path.read_bytes()  # appended to in its own version

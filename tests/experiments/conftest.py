@@ -44,9 +44,11 @@ def tiny_experiment(tmp_path_factory, exp_runs_dir) -> Path:
 
 
 def timeless(obj):
-    """``obj`` (parsed JSON) without wall-clock fields (keys naming seconds, ``finished_at``)."""
+    """``obj`` (parsed JSON) without wall-clock fields (keys naming seconds, ``finished_at``) and
+    without the ``crc32`` of a metrics record (it covers the clock fields)."""
     if isinstance(obj, dict):
-        return {k: timeless(v) for k, v in obj.items() if "seconds" not in k and k != "finished_at"}
+        drop = ("finished_at", "crc32")
+        return {k: timeless(v) for k, v in obj.items() if "seconds" not in k and k not in drop}
     if isinstance(obj, list):
         return [timeless(v) for v in obj]
     return obj

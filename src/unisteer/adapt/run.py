@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -26,11 +25,12 @@ from unisteer.adapt.checkpoint import load_checkpoint, path_in_run, save_checkpo
 from unisteer.adapt.config import EVAL_MODES, AdaptConfig
 from unisteer.adapt.evaluation import eval_record, flow_agent
 from unisteer.adapt.learner import steered_policy
-from unisteer.adapt.metrics import MetricLogger, read_metrics
+from unisteer.adapt.metrics import MetricLogger, read_metrics, set_aside_metrics
 from unisteer.adapt.pretrain import pretrain
 from unisteer.envs import ID, OOD, make, task_class
 from unisteer.errors import one_line
 from unisteer.eval.protocol import Agent, evaluate
+from unisteer.files import parse_json, seal, unseal, write_atomic
 from unisteer.human import SimulatedHuman
 from unisteer.policies import FlowMatchingPolicy
 
@@ -51,39 +51,37 @@ class RunDirError(ValueError):
     ``config.json``, data shorter than its checkpoint says. The message names the file."""
 
 
-def write_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file (fsync'ed) and a rename."""
-    tmp = path.with_name(path.name + ".tmp")
-    with open(tmp, "w") as f:
-        f.write(text)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
+CONFIG_FORMAT = "unisteer-run-config/2"
 
 
-def set_aside_tail(path: Path, offset: int) -> str | None:
-    """Move the bytes of ``path`` past ``offset`` to ``<name>.aside-<i>`` (fsync'ed), then atomically
-    replace ``path`` by its first ``offset`` bytes; returns the side file's name (``None`` if there
-    was nothing past ``offset``). ``RunDirError`` if the file is shorter than ``offset``."""
-    if not path.exists():
-        if offset:
-            raise RunDirError(f"{path} is missing but the checkpoint counted {offset} bytes of it")
-        return None
-    raw = path.read_bytes()
-    if len(raw) < offset:
-        raise RunDirError(f"{path} has {len(raw)} bytes but the checkpoint counted {offset}")
-    if len(raw) == offset:
-        return None
-    i = 1
-    while (side := path.with_name(f"{path.name}.aside-{i}")).exists():
-        i += 1
-    for target, data in ((side, raw[offset:]), (path.with_name(path.name + ".tmp"), raw[:offset])):
-        with open(target, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-    os.replace(path.with_name(path.name + ".tmp"), path)
-    return side.name
+def config_text(cfg: AdaptConfig) -> str:
+    """A run's ``config.json``: ``{"format": "unisteer-run-config/2", <the config's fields, sorted>,
+    "crc32": ...}``, the checksum of its canonical form (:func:`unisteer.files.seal`)."""
+    return json.dumps(seal({"format": CONFIG_FORMAT, **json.loads(cfg.to_json())}), indent=2) + "\n"
+
+
+def read_config_json(path: Path) -> Any:
+    """The config fields stored in a run's ``config.json`` (checked against its checksum).
+
+    :class:`RunDirError`, one line naming the file, for a file that does not parse (with the byte
+    offset), another format, or a checksum mismatch; the file is never rewritten here. A file
+    written before the format field (no ``format``, no checksum) is returned as it is: the config
+    comparison on resume still checks it.
+    """
+    try:
+        saved = parse_json(path, path.read_bytes())
+    except ValueError as err:
+        raise RunDirError(str(err)) from None
+    if not isinstance(saved, dict) or "format" not in saved:
+        return saved
+    if saved["format"] != CONFIG_FORMAT:
+        raise RunDirError(f"{path}: unknown format {saved['format']!r} (this unisteer reads {CONFIG_FORMAT})")
+    body = unseal(saved)
+    if body is None:
+        raise RunDirError(f"{path}: checksum mismatch (the file is damaged or was edited); "
+                          "the file was left as it is")
+    del body["format"]
+    return body
 
 
 def same_record(a: dict[str, Any], b: dict[str, Any]) -> bool:
@@ -276,7 +274,7 @@ class RunBase:
             self._restore(ck)
         if self.replay is not None:
             self._watch_replay(self.replay)
-        write_atomic(self.run_dir / "config.json", cfg.to_json())
+        write_atomic(self.run_dir / "config.json", config_text(cfg))
         self.logger = MetricLogger(self.run_dir, tensorboard=tensorboard)
         if resume and self._resume_event is not None:
             self.logger.log("resume", self._resume_event)
@@ -403,11 +401,7 @@ class RunBase:
         fingerprint is checked once the policy is loaded."""
         conf = self.run_dir / "config.json"
         if conf.exists():
-            try:
-                saved = json.loads(conf.read_text())
-            except (UnicodeDecodeError, json.JSONDecodeError) as err:
-                raise RunDirError(f"{conf}: not valid JSON ({err}); the run directory is damaged") from None
-            self._check_same_config(saved, conf)
+            self._check_same_config(read_config_json(conf), conf)
         path = self.run_dir / "checkpoint.pt"
         if not path.exists():
             return None
@@ -436,28 +430,34 @@ class RunBase:
         and the correction data written after it are moved to side files (never cut in place), and
         the correction records are kept to check the replayed round against (``resume.jsonl``)."""
         state = LoopState(**ck["state"]) if ck else LoopState()
-        metrics_aside = set_aside_tail(self.run_dir / "metrics.jsonl", state.metrics_offset)
+        metrics_aside, metrics_torn, metrics_torn_bytes = set_aside_metrics(
+            self.run_dir / "metrics.jsonl", state.metrics_offset)
         check = self._set_aside(state.demo_rows)
         self._resume_event = None
-        if ck or metrics_aside or check.expected or check.torn_bytes:
+        if ck or metrics_aside or metrics_torn or check.expected or check.torn_bytes:
             event = {"event": "resume", "round": state.round, "env_steps": state.env_steps,
-                     **check.record(), "metrics_aside": metrics_aside}
+                     **check.record(), "metrics_aside": metrics_aside, "metrics_torn_file": metrics_torn,
+                     "metrics_torn_bytes": metrics_torn_bytes}
             with (self.run_dir / "resume.jsonl").open("a") as f:
                 f.write(json.dumps(event) + "\n")
-        if metrics_aside or check.expected or check.torn_bytes:
+        if metrics_aside or metrics_torn or check.expected or check.torn_bytes:
             # what was moved aside, counted in metrics.jsonl too (kind "resume"; a straight run, or
             # a resume from a checkpoint with nothing written after it, has none)
             self._resume_event = {"round": state.round, "env_steps": state.env_steps,
                                   "resume/set_aside_records": len(check.expected),
                                   "resume/torn_bytes": check.torn_bytes,
                                   "resume/torn_records": int(check.torn_bytes > 0),
-                                  "resume/metrics_set_aside": int(metrics_aside is not None)}
+                                  "resume/metrics_set_aside": int(metrics_aside is not None),
+                                  "resume/metrics_torn_records": int(metrics_torn is not None),
+                                  "resume/metrics_torn_bytes": metrics_torn_bytes}
         parts = []
         if check.expected:
             parts.append(f"{len(check.expected)} correction records written since the last checkpoint "
                          f"moved to {check.side_file}, to be regenerated by the replayed round")
         if check.torn_bytes:
             parts.append(f"a torn final record ({check.torn_bytes} bytes) moved to {check.torn_file}")
+        if metrics_torn:
+            parts.append(f"a torn final metrics record ({metrics_torn_bytes} bytes) moved to {metrics_torn}")
         if parts:
             print(f"resume from round {state.round}: " + "; ".join(parts), file=sys.stderr)
         return check
