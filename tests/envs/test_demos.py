@@ -90,3 +90,59 @@ def test_speed_jitter_gives_each_demonstrator_its_own_pace(tmp_path):
     assert len(set(lengths)) > 1  # different paces give different trajectories
     with pytest.raises(ValueError):
         record_demos("pick_spoon", 1, tmp_path / "bad", speed_jitter=1.0, progress=False)
+
+
+def _tiny_store(root, n=2, steps=5):
+    store = demos.DemoStore(root, header={"task": TASK, "obs_mode": "state", "state_dim": 3})
+    for i in range(n):
+        rng = np.random.default_rng(i)
+        store.append(Episode(states=rng.normal(size=(steps, 3)).astype(np.float32),
+                             actions=rng.normal(size=(steps, 7)).astype(np.float32),
+                             rewards=np.zeros(steps, np.float32), meta={"seed": i, "success": True}))
+    return store
+
+
+def _files(root):
+    return {p.name: p.read_bytes() for p in root.iterdir()}
+
+
+def test_damaged_store_names_file_and_offset_and_is_left_as_it_is(tmp_path, monkeypatch):
+    monkeypatch.setattr(demos, "BLOCK_BYTES", 256)  # several blocks per tiny episode file
+    _tiny_store(tmp_path)
+    assert json.loads((tmp_path / "manifest.json").read_text())["format"] == "unisteer-demos/2"
+    assert len(load_episodes(tmp_path)) == 2
+    ep = tmp_path / "episode_000001.parquet"
+    good = ep.read_bytes()
+    ep.write_bytes(good[:600] + bytes([good[600] ^ 0xFF]) + good[601:])  # in block 2 (512..768)
+    before = _files(tmp_path)
+    for read in (load_episodes, lambda root: demos.DemoStore(root).verify()):  # verify: before an append
+        with pytest.raises(demos.DemoStoreError, match=r"000001.parquet: corrupt bytes in 512\.\.768"):
+            read(tmp_path)
+    ep.write_bytes(good[:-7])
+    cut = rf"{len(good) - 7} bytes but the manifest recorded {len(good)}"
+    with pytest.raises(demos.DemoStoreError, match=cut):
+        load_episodes(tmp_path)
+    ep.write_bytes(good)
+    manifest = tmp_path / "manifest.json"
+    manifest.write_bytes(manifest.read_bytes().replace(b'"seed": 1', b'"seed": 9'))  # edited: checksum
+    with pytest.raises(demos.DemoStoreError, match="manifest.json: checksum mismatch"):
+        demos.DemoStore(tmp_path, header={"task": TASK})  # an append refuses it too
+    manifest.write_bytes(b'{"format": "unisteer-demos/2", "task')
+    with pytest.raises(demos.DemoStoreError, match="manifest.json: not valid JSON at byte 31"):
+        load_episodes(tmp_path)
+    assert _files(tmp_path).keys() == before.keys()  # nothing removed or added
+
+
+def test_unlisted_episode_file_is_moved_aside_and_v1_store_still_reads(tmp_path):
+    store = _tiny_store(tmp_path, n=1)
+    orphan = tmp_path / "episode_000001.parquet"
+    orphan.write_bytes(b"a crash before the manifest")
+    _tiny_store(tmp_path, n=1)  # appends episode 1 over the unlisted file's name
+    assert (tmp_path / "episode_000001.parquet.aside-1").read_bytes() == b"a crash before the manifest"
+    assert len(load_episodes(tmp_path)) == 2
+    legacy = {k: v for k, v in store.manifest.items() if k != "block_bytes"}  # the format before checksums
+    legacy["format"] = "unisteer-demos/1"
+    legacy["episodes"] = [{k: v for k, v in e.items() if k not in ("bytes", "block_crc32")}
+                          for e in json.loads((tmp_path / "manifest.json").read_text())["episodes"]]
+    (tmp_path / "manifest.json").write_text(json.dumps(legacy))
+    assert [len(e) for e in load_episodes(tmp_path)] == [5, 5]

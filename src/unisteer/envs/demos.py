@@ -8,7 +8,18 @@ Layout of a store directory (default ``runs/demos/<task>/``)::
 
 Each episode file is written to a temporary name and renamed, then the manifest is rewritten the
 same way, so a crash loses at most the episode in progress; files that the manifest does not list
-are ignored. Readable without unisteer (``pyarrow.parquet.read_table`` / ``pandas.read_parquet``).
+are ignored (an append that would replace such a file moves it aside first, to
+``<name>.aside-<i>``). Readable without unisteer (``pyarrow.parquet.read_table`` /
+``pandas.read_parquet``).
+
+Integrity (format ``unisteer-demos/2``): the manifest is sealed with ``"crc32"``
+(:func:`unisteer.files.seal`), and each episode entry records its file's size (``bytes``) and the
+zlib.crc32 of every ``block_bytes`` block of it (``block_crc32``). Reading checks both and raises
+:class:`DemoStoreError` (a user error: one line, exit 2) naming the file and the byte offset of the
+damage (where a cut-short file ends, the first block that fails its checksum, where the manifest
+stops parsing); nothing is ever rewritten or removed to "repair" a store, and a store whose
+manifest does not check is never appended to. Stores of format ``unisteer-demos/1`` (no checksums)
+are still read, and appended to in their own format.
 
 Episode file columns (one row per control step ``t``):
     step (int32), state (fixed_size_list<float32>[D]: the full state vector observed before the
@@ -21,7 +32,8 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
+import sys
+import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,9 +44,19 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from tqdm import tqdm
 
-FORMAT = "unisteer-demos/1"
+from unisteer.errors import UserError, one_line
+from unisteer.files import parse_json, seal, side_path, unseal, write_atomic
+
+FORMAT = "unisteer-demos/2"
+FORMAT_V1 = "unisteer-demos/1"
 MANIFEST = "manifest.json"
 IMAGE_KEYS = ("side", "wrist")
+BLOCK_BYTES = 1 << 16
+"""Bytes per checksummed block of an episode file (the resolution of a corruption's offset)."""
+
+
+class DemoStoreError(UserError, ValueError):
+    """A damaged or mismatched demo store: the message names the file (and the byte offset)."""
 
 
 @dataclass
@@ -59,17 +81,28 @@ class Episode:
         return len(self.actions)
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+def block_crcs(data: bytes, block: int = BLOCK_BYTES) -> list[int]:
+    """zlib.crc32 of each ``block``-byte block of ``data`` (the last one may be shorter)."""
+    return [zlib.crc32(data[i : i + block]) for i in range(0, max(len(data), 1), block)]
+
+
+def _read_manifest(path: Path) -> dict[str, Any]:
+    """The manifest at ``path``, checked (:class:`DemoStoreError` naming the byte offset where it
+    stops parsing, an unknown format, or a version-2 checksum mismatch); never rewritten."""
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        manifest = parse_json(path, path.read_bytes())
+    except ValueError as err:
+        raise DemoStoreError(str(err)) from None
+    fmt = manifest.get("format") if isinstance(manifest, dict) else None
+    if fmt == FORMAT_V1:
+        return manifest
+    if fmt != FORMAT:
+        raise DemoStoreError(f"{path}: not a {FORMAT} manifest (format {fmt!r})")
+    body = unseal(manifest)
+    if body is None:
+        raise DemoStoreError(f"{path}: checksum mismatch (the manifest is damaged or was edited); "
+                             "the store was left as it is")
+    return body
 
 
 def _fixed_list(array: np.ndarray, value_type: pa.DataType) -> pa.FixedSizeListArray:
@@ -84,20 +117,24 @@ class DemoStore:
         self.root = Path(root)
         path = self.root / MANIFEST
         if path.exists():
-            self.manifest = json.loads(path.read_text())
-            if self.manifest.get("format") != FORMAT:
-                raise ValueError(f"{path}: not a {FORMAT} manifest")
+            self.manifest = _read_manifest(path)
             for key, value in (header or {}).items():
                 if self.manifest.get(key) != value:
-                    raise ValueError(
+                    raise DemoStoreError(
                         f"{path}: existing store has {key}={self.manifest.get(key)!r}, asked for {value!r}"
                     )
         else:
             if header is None:
-                raise FileNotFoundError(f"no demo store at {self.root} ({MANIFEST} missing)")
+                raise DemoStoreError(f"no demo store at {self.root} ({MANIFEST} missing)")
             self.root.mkdir(parents=True, exist_ok=True)
-            self.manifest = {"format": FORMAT, **header, "attempts": 0, "episodes": []}
+            self.manifest = {"format": FORMAT, **header, "block_bytes": BLOCK_BYTES, "attempts": 0,
+                             "episodes": []}
             self._write_manifest()
+
+    @property
+    def version(self) -> int:
+        """2 for a checksummed store, 1 for one written before the checksums."""
+        return 1 if self.manifest["format"] == FORMAT_V1 else 2
 
     @property
     def episodes(self) -> list[dict[str, Any]]:
@@ -105,7 +142,35 @@ class DemoStore:
         return self.manifest["episodes"]
 
     def _write_manifest(self) -> None:
-        _atomic_write_bytes(self.root / MANIFEST, json.dumps(self.manifest, indent=1).encode())
+        manifest = seal(self.manifest) if self.version == 2 else self.manifest
+        write_atomic(self.root / MANIFEST, json.dumps(manifest, indent=1))
+
+    def episode_bytes(self, entry: dict[str, Any]) -> bytes:
+        """The bytes of the episode file of manifest ``entry``, checked against its size and block
+        checksums (version 2); :class:`DemoStoreError` naming the file and the byte offset."""
+        path = self.root / entry["file"]
+        if not path.is_file():
+            raise DemoStoreError(f"{path}: missing (the manifest lists episode {entry['index']})")
+        data = path.read_bytes()
+        if self.version == 1:
+            return data
+        if len(data) != entry["bytes"]:
+            raise DemoStoreError(f"{path}: {len(data)} bytes but the manifest recorded {entry['bytes']} "
+                                 f"(it differs from byte {min(len(data), entry['bytes'])}); "
+                                 "the store was left as it is")
+        block = int(self.manifest["block_bytes"])
+        for i, (got, want) in enumerate(zip(block_crcs(data, block), entry["block_crc32"], strict=True)):
+            if got != want:
+                end = min(len(data), (i + 1) * block)
+                raise DemoStoreError(f"{path}: corrupt bytes in {i * block}..{end} (block checksum "
+                                     "mismatch); the store was left as it is")
+        return data
+
+    def verify(self) -> None:
+        """Check every listed episode file (:meth:`episode_bytes`; :class:`DemoStoreError` at the
+        first damage)."""
+        for entry in self.episodes:
+            self.episode_bytes(entry)
 
     def note_attempt(self) -> int:
         """Reserve the next attempt index (persisted with the next append)."""
@@ -133,20 +198,34 @@ class DemoStore:
         table = pa.table(columns)
         sink = pa.BufferOutputStream()
         pq.write_table(table, sink)
-        _atomic_write_bytes(self.root / name, sink.getvalue().to_pybytes())
+        data = sink.getvalue().to_pybytes()
+        path = self.root / name
+        if path.exists():  # not in the manifest (a crash before the manifest was written): keep it
+            side = side_path(path, "aside")
+            os.replace(path, side)
+            print(f"{path}: not listed in {MANIFEST}; moved to {side.name}", file=sys.stderr)
+        write_atomic(path, data)
         entry = {**episode.meta, "index": index, "file": name, "length": n}
+        if self.version == 2:
+            entry.update(bytes=len(data), block_crc32=block_crcs(data, int(self.manifest["block_bytes"])))
         self.episodes.append(entry)
         self._write_manifest()
         return entry
 
 
 def load_episodes(path: str | os.PathLike[str]) -> list[Episode]:
-    """Read every episode listed in ``path/manifest.json`` (in order)."""
+    """Read every episode listed in ``path/manifest.json`` (in order), each checked against the
+    manifest (:class:`DemoStoreError` naming the file and the byte offset of any damage)."""
     store = DemoStore(path)
     size = store.manifest.get("image_size")
     out = []
     for entry in store.episodes:
-        table = pq.read_table(store.root / entry["file"])
+        data = store.episode_bytes(entry)
+        try:
+            table = pq.read_table(pa.BufferReader(data))
+        except (pa.ArrowException, OSError) as err:
+            raise DemoStoreError(f"{store.root / entry['file']}: unreadable parquet ({one_line(err)}); "
+                                 "the store was left as it is") from None
         n = table.num_rows
 
         def column(
@@ -221,6 +300,8 @@ def record_demos(
 
     if n < 0:
         raise ValueError("n must be >= 0")
+    if not 0.0 <= speed_jitter < 1.0:
+        raise ValueError(f"speed_jitter must be in [0, 1), got {speed_jitter}")
     expert_kwargs = dict(expert_kwargs or {})
     env = make(task, obs_mode=obs_mode, shift=shift, image_size=image_size)
     header = {
@@ -237,9 +318,8 @@ def record_demos(
         "speed_jitter": speed_jitter,
     }
     store = DemoStore(out_dir, header=header)
+    store.verify()  # a damaged store is never appended to
     store.manifest.setdefault("failed_seeds", [])
-    if not 0.0 <= speed_jitter < 1.0:
-        raise ValueError(f"speed_jitter must be in [0, 1), got {speed_jitter}")
     limit = max_attempts if max_attempts is not None else max(10, 3 * n)
     done = attempts = 0
     bar = tqdm(total=n, desc=f"demos {task}", disable=not progress)
