@@ -104,11 +104,6 @@ class FlowDecoder:
         tt = torch.full((x.shape[0],), t, dtype=x.dtype, device=x.device)
         return self.velocity(x, tt, cond)
 
-    def euler_step(self, x: torch.Tensor, k: int, cond: Any) -> torch.Tensor:
-        """One forward step ``x_{k+1} = x_k + dt_k * v(x_k, t_k, cond)``."""
-        t, dt = self.step_times()[k]
-        return x + dt * self.velocity_at(x, t, cond)
-
     def decode(self, z: torch.Tensor, cond: Any, *, grad: bool = False, trace: bool = False):
         """Map noise ``z: (B, H, A)`` to actions ``(B, H, A)`` (same dtype and device as ``z``).
 
