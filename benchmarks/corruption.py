@@ -5,7 +5,9 @@ check that each damage is handled with a one-line message and that no data is de
 
 One small ``unisteer adapt`` run is made (``--budget``), then for each case a copy of it is damaged
 and ``unisteer adapt ... --resume`` (the crafted pickle: also ``unisteer eval --policy RUN_DIR``)
-runs on the copy in a subprocess. A case is *handled* when
+runs on the copy in a subprocess; the demo-store cases damage a copy of a small demonstration
+store (``unisteer demos --n 2``) and append to it (``unisteer demos --n 1 --out COPY``). A case is
+*handled* when
 
 * the command prints exactly one line on stderr naming the damaged file (for damage that must stop
   the run: exit status 2; for a torn final record written after the last checkpoint, which a crash
@@ -58,6 +60,11 @@ def eval_cmd(run_dir: Path) -> list[str]:
             "--no-progress"]
 
 
+def demos_cmd(store: Path, n: int) -> list[str]:
+    return [sys.executable, "-m", "unisteer.cli", "demos", "--task", "pick_spoon", "--n", str(n), "--out",
+            str(store), "--no-progress"]
+
+
 # ---------------------------------------------------------------- the damage
 def cut_journal(d: Path) -> str:
     p = d / "demo_buffer.journal"
@@ -81,6 +88,13 @@ def _scramble(d: Path, name: str, n: int, seed: int) -> str:
     return f"{name}: {n} random bytes at byte {mid} of {len(raw)}"
 
 
+def torn_metrics_tail(d: Path) -> str:
+    p = d / "metrics.jsonl"
+    tail = b'{"kind": "round", "round": 9, "env_'  # a write killed mid-line
+    p.write_bytes(p.read_bytes() + tail)
+    return f"metrics.jsonl: a torn {len(tail)}-byte record after the checkpoint (a kill inside a write)"
+
+
 def scramble_journal(d: Path) -> str:
     return _scramble(d, "demo_buffer.journal", 100, seed=0)
 
@@ -89,11 +103,16 @@ def scramble_metrics(d: Path) -> str:
     return _scramble(d, "metrics.jsonl", 20, seed=1)
 
 
-def half_checkpoint(d: Path) -> str:
-    p = d / "checkpoint.pt"
+def _cut_half(d: Path, name: str) -> str:
+    """Cut ``d/name`` to its first half."""
+    p = d / name
     n = p.stat().st_size
     p.write_bytes(p.read_bytes()[: n // 2])
-    return f"checkpoint.pt: cut to {n // 2} of {n} bytes"
+    return f"{name}: cut to {n // 2} of {n} bytes"
+
+
+def half_checkpoint(d: Path) -> str:
+    return _cut_half(d, "checkpoint.pt")
 
 
 def flipped_checkpoint(d: Path) -> str:
@@ -109,6 +128,31 @@ def garbage_config(d: Path) -> str:
     return "config.json: replaced by a cut-off JSON object"
 
 
+def edited_config(d: Path) -> str:
+    p = d / "config.json"
+    text = p.read_text()
+    edited = text.replace('"seed": 0', '"seed": 1', 1)
+    assert edited != text, "the run's config.json has no seed 0"
+    p.write_text(edited)
+    return "config.json: one value edited (seed 0 to 1; still valid JSON)"
+
+
+def scramble_episode(d: Path) -> str:
+    return _scramble(d, "episode_000001.parquet", 20, seed=2)
+
+
+def cut_manifest(d: Path) -> str:
+    return _cut_half(d, "manifest.json")
+
+
+def edited_manifest(d: Path) -> str:
+    p = d / "manifest.json"
+    manifest = json.loads(p.read_text())
+    manifest["episodes"][0]["success"] = False
+    p.write_text(json.dumps(manifest, indent=1))
+    return "manifest.json: one episode entry edited (still valid JSON)"
+
+
 def crafted_checkpoint(d: Path) -> str:
     import torch
 
@@ -121,14 +165,19 @@ def crafted_checkpoint(d: Path) -> str:
 CASES: dict[str, tuple[Callable[[Path], str], str, str]] = {
     # name: (damage, command, expected outcome "refused" | "moved aside")
     "truncated tail (journal)": (cut_journal, "adapt", "refused"),
-    "torn final record after the checkpoint": (torn_journal_tail, "adapt", "moved aside"),
+    "torn final record after the checkpoint (journal)": (torn_journal_tail, "adapt", "moved aside"),
+    "torn final record after the checkpoint (metrics)": (torn_metrics_tail, "adapt", "moved aside"),
     "random bytes mid-file (journal)": (scramble_journal, "adapt", "refused"),
     "random bytes mid-file (metrics)": (scramble_metrics, "adapt", "refused"),
     "half checkpoint": (half_checkpoint, "adapt", "refused"),
     "one flipped byte (checkpoint)": (flipped_checkpoint, "adapt", "refused"),
     "garbage config": (garbage_config, "adapt", "refused"),
+    "edited config (checksum)": (edited_config, "adapt", "refused"),
     "crafted pickle (adapt --resume)": (crafted_checkpoint, "adapt", "refused"),
     "crafted pickle (eval --policy)": (crafted_checkpoint, "eval", "refused"),
+    "random bytes mid-file (demo episode)": (scramble_episode, "demos", "refused"),
+    "half manifest (demo store)": (cut_manifest, "demos", "refused"),
+    "edited manifest (demo store)": (edited_manifest, "demos", "refused"),
 }
 
 
@@ -149,10 +198,10 @@ def data_kept(before: dict[str, bytes], after: dict[str, bytes]) -> tuple[bool, 
             return False, changed
         if now.startswith(old) or name in REWRITTEN:
             continue  # appended to, or rewritten (atomically) by the resumed run
-        # cut at a tail that moved aside: the set-aside records (a journal of their own, after the
-        # header) and a torn tail, in that order
+        # cut at a torn tail that moved aside byte for byte (then appended to by the resumed run)
         torn = b"".join(raw for n, raw in sorted(new.items()) if n.startswith(f"{name}.torn-"))
-        if now + torn != old:
+        keep = len(old) - len(torn)
+        if not torn or old[keep:] != torn or not now.startswith(old[:keep]):
             return False, changed
     return True, changed
 
@@ -161,16 +210,32 @@ REWRITTEN = ("summary.json", "config.json", "checkpoint.pt")
 """Files a resume that goes on may rewrite (atomically, with a newer state)."""
 
 
-def run_case(name: str, base: Path, work: Path, runs: Path, budget: int) -> dict[str, Any]:
+def case_command(command: str, d: Path, runs: Path, budget: int) -> list[str]:
+    """The command line a case runs on its damaged copy ``d``."""
+    if command == "adapt":
+        return adapt_cmd(d, runs, budget) + ["--resume"]
+    return eval_cmd(d) if command == "eval" else demos_cmd(d, 1)
+
+
+def moved_aside(d: Path, after: dict[str, bytes]) -> bool:
+    """One ``resume`` metrics record counting one torn record (journal or metrics), and its side file."""
+    from unisteer.adapt.metrics import read_metrics
+
+    torn = [r for r in read_metrics(d, "resume")
+            if r.get("resume/torn_records") or r.get("resume/metrics_torn_records")]
+    return len(torn) == 1 and any(".torn-" in n for n in after)
+
+
+def run_case(name: str, bases: dict[str, Path], work: Path, runs: Path, budget: int) -> dict[str, Any]:
     damage, command, expected = CASES[name]
     d = work / name.replace(" ", "_").replace("(", "").replace(")", "").replace("-", "_")
     if d.exists():
         shutil.rmtree(d)
-    shutil.copytree(base, d)
+    shutil.copytree(bases["demos" if command == "demos" else "run"], d)
     what = damage(d)
     marker = d.parent / f"{d.name}.pwned"
     before = snapshot(d)
-    cmd = adapt_cmd(d, runs, budget) + ["--resume"] if command == "adapt" else eval_cmd(d)
+    cmd = case_command(command, d, runs, budget)
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900, check=False)
     lines = [line for line in proc.stderr.splitlines() if line.strip()]
     after = snapshot(d)
@@ -178,10 +243,7 @@ def run_case(name: str, base: Path, work: Path, runs: Path, budget: int) -> dict
     if expected == "refused":
         ok_status = proc.returncode == 2 and after == before
     else:
-        resumes = [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()
-                   if '"resume"' in line]
-        torn = [r for r in resumes if r.get("kind") == "resume" and r.get("resume/torn_records")]
-        ok_status = proc.returncode == 0 and len(torn) == 1 and any(".torn-" in n for n in after)
+        ok_status = proc.returncode == 0 and moved_aside(d, after)
     one_line = len(lines) == 1 and "Traceback" not in proc.stderr
     damaged_file = what.split(":")[0]
     names_file = bool(lines) and damaged_file in lines[0]
@@ -205,12 +267,13 @@ def run_case(name: str, base: Path, work: Path, runs: Path, budget: int) -> dict
 def to_markdown(res: dict[str, Any]) -> str:
     m = res["machine"]
     out = [
-        "# Corruption table: damaged run directories fail loudly and keep their data",
+        "# Corruption table: damaged run directories and demo stores fail loudly and keep their data",
         "",
         f"Command (from the repository root): `{res['invocation']}` at commit `{res['git_commit']}`.",
         f"Machine: {m['cpu']}, {m['logical_cpus']} logical CPUs (shared), {m['platform']}, "
         f"torch {m['torch']}.",
-        f"Each case damages a copy of one finished run (`{res['base_command']}`) and runs the command "
+        f"Each case damages a copy of one finished run (`{res['base_command']}`) or, for the demo "
+        f"store, of a small store (`{res['demo_store_command']}`) and runs the command "
         "shown on it. *Handled*: one line on stderr naming the damaged file, exit status 2 and every "
         "file unchanged (refused), or for a torn record after the checkpoint: the run goes on, the "
         "record is moved aside byte for byte and counted in `metrics.jsonl` (moved aside); and the "
@@ -240,14 +303,16 @@ def main() -> int:
     from soak_resume import _git_commit
 
     commit = _git_commit()
-    base = args.work / "finished"
-    if not (base / "summary.json").exists():
-        if base.exists():
-            shutil.rmtree(base)
-        subprocess.run(adapt_cmd(base, args.runs, args.budget), check=True, capture_output=True, timeout=1800)
+    bases = {"run": args.work / "finished", "demos": args.work / "demo_store"}
+    for key, cmd, done in (("run", adapt_cmd(bases["run"], args.runs, args.budget), "summary.json"),
+                           ("demos", demos_cmd(bases["demos"], 2), "episode_000001.parquet")):
+        if not (bases[key] / done).exists():
+            if bases[key].exists():
+                shutil.rmtree(bases[key])
+            subprocess.run(cmd, check=True, capture_output=True, timeout=1800)
     rows = []
     for name in CASES:
-        rows.append(run_case(name, base, args.work, args.runs, args.budget))
+        rows.append(run_case(name, bases, args.work, args.runs, args.budget))
         r = rows[-1]
         print(f"{name:45s} exit {r['returncode']}  lines {r['stderr_lines']}  kept {r['data_kept']}  "
               f"handled {r['handled']}: {r['message'][:120]}", flush=True)
@@ -257,6 +322,7 @@ def main() -> int:
         "git_commit": commit,
         "base_command": " ".join(["unisteer", *adapt_cmd(Path("WORK/finished"), Path("RUNS"),
                                                          args.budget)[3:]]),
+        "demo_store_command": " ".join(["unisteer", *demos_cmd(Path("WORK/demo_store"), 2)[3:]]),
         "machine": machine_info(threads=1),
         "rows": rows,
         "handled": sum(r["handled"] for r in rows),

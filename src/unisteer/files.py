@@ -105,8 +105,8 @@ def parse_json(path: Path, raw: bytes) -> Any:
         return json.loads(text)
     except json.JSONDecodeError as err:
         at = len(text[: err.pos].encode())
-        raise ValueError(f"{path}: not valid JSON at byte {at} ({err.msg}); "
-                         "the file was left as it is") from None
+        msg = f"{path}: not valid JSON ({err.msg}: byte {at}); the file was left as it is"
+        raise ValueError(msg) from None
 
 
 # ---------------------------------------------------------------- framed records

@@ -87,7 +87,8 @@ CASES = {
     "random bytes mid-journal": (_scramble_journal, JournalError, "corrupt record at byte"),
     "random bytes mid-metrics": (_scramble_metrics, MetricsError, "metrics.jsonl: corrupt record at byte"),
     "half checkpoint": (_half_checkpoint, CheckpointError, "checkpoint.pt"),
-    "garbage config": (_garbage_config, ValueError, "config.json: not valid JSON at byte 9"),
+    "garbage config": (_garbage_config, ValueError, "config.json: not valid JSON (Unterminated string "
+                                                    "starting at: byte 9)"),
     "edited config": (_edited_config, ValueError, "config.json: checksum mismatch"),
     "crafted pickle": (_crafted_checkpoint, CheckpointError, "checkpoint.pt"),
 }

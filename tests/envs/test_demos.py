@@ -128,7 +128,7 @@ def test_damaged_store_names_file_and_offset_and_is_left_as_it_is(tmp_path, monk
     with pytest.raises(demos.DemoStoreError, match="manifest.json: checksum mismatch"):
         demos.DemoStore(tmp_path, header={"task": TASK})  # an append refuses it too
     manifest.write_bytes(b'{"format": "unisteer-demos/2", "task')
-    with pytest.raises(demos.DemoStoreError, match="manifest.json: not valid JSON at byte 31"):
+    with pytest.raises(demos.DemoStoreError, match="manifest.json: not valid JSON .*: byte 31"):
         load_episodes(tmp_path)
     assert _files(tmp_path).keys() == before.keys()  # nothing removed or added
 

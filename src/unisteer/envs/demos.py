@@ -14,12 +14,12 @@ are ignored (an append that would replace such a file moves it aside first, to
 
 Integrity (format ``unisteer-demos/2``): the manifest is sealed with ``"crc32"``
 (:func:`unisteer.files.seal`), and each episode entry records its file's size (``bytes``) and the
-zlib.crc32 of every ``block_bytes`` block of it (``block_crc32``). Reading checks both and raises
-:class:`DemoStoreError` (a user error: one line, exit 2) naming the file and the byte offset of the
-damage (where a cut-short file ends, the first block that fails its checksum, where the manifest
-stops parsing); nothing is ever rewritten or removed to "repair" a store, and a store whose
-manifest does not check is never appended to. Stores of format ``unisteer-demos/1`` (no checksums)
-are still read, and appended to in their own format.
+zlib.crc32 of every ``block_bytes`` block of it (``block_crc32``: 8 hex digits a block). Reading
+checks both and raises :class:`DemoStoreError` (a user error: one line, exit 2) naming the file and
+the byte offset of the damage (where a cut-short file ends, the first block that fails its
+checksum, where the manifest stops parsing); nothing is ever rewritten or removed to "repair" a
+store, and a store whose manifest does not check is never appended to. Stores of format
+``unisteer-demos/1`` (no checksums) are still read, and appended to in their own format.
 
 Episode file columns (one row per control step ``t``):
     step (int32), state (fixed_size_list<float32>[D]: the full state vector observed before the
@@ -51,7 +51,7 @@ FORMAT = "unisteer-demos/2"
 FORMAT_V1 = "unisteer-demos/1"
 MANIFEST = "manifest.json"
 IMAGE_KEYS = ("side", "wrist")
-BLOCK_BYTES = 1 << 16
+BLOCK_BYTES = 4096
 """Bytes per checksummed block of an episode file (the resolution of a corruption's offset)."""
 
 
@@ -81,9 +81,10 @@ class Episode:
         return len(self.actions)
 
 
-def block_crcs(data: bytes, block: int = BLOCK_BYTES) -> list[int]:
-    """zlib.crc32 of each ``block``-byte block of ``data`` (the last one may be shorter)."""
-    return [zlib.crc32(data[i : i + block]) for i in range(0, max(len(data), 1), block)]
+def block_crcs(data: bytes, block: int = BLOCK_BYTES) -> str:
+    """zlib.crc32 of each ``block``-byte block of ``data`` (the last one may be shorter), as 8 hex
+    digits a block, concatenated (compact in the manifest: 2 KiB per MiB of episode file)."""
+    return "".join(f"{zlib.crc32(data[i : i + block]):08x}" for i in range(0, max(len(data), 1), block))
 
 
 def _read_manifest(path: Path) -> dict[str, Any]:
@@ -159,8 +160,9 @@ class DemoStore:
                                  f"(it differs from byte {min(len(data), entry['bytes'])}); "
                                  "the store was left as it is")
         block = int(self.manifest["block_bytes"])
-        for i, (got, want) in enumerate(zip(block_crcs(data, block), entry["block_crc32"], strict=True)):
-            if got != want:
+        got, want = block_crcs(data, block), entry["block_crc32"]
+        for i in range(len(got) // 8):
+            if got[8 * i : 8 * i + 8] != want[8 * i : 8 * i + 8]:
                 end = min(len(data), (i + 1) * block)
                 raise DemoStoreError(f"{path}: corrupt bytes in {i * block}..{end} (block checksum "
                                      "mismatch); the store was left as it is")
