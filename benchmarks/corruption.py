@@ -264,12 +264,25 @@ def run_case(name: str, bases: dict[str, Path], work: Path, runs: Path, budget: 
     }
 
 
+def uncommitted_files() -> list[str]:
+    """Tracked files with uncommitted changes (``git status``), recorded beside the commit: the
+    code the cases ran is the commit plus these."""
+    try:
+        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                             text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return []
+    return sorted(line[3:] for line in out.splitlines() if line.strip())
+
+
 def to_markdown(res: dict[str, Any]) -> str:
     m = res["machine"]
     out = [
         "# Corruption table: damaged run directories and demo stores fail loudly and keep their data",
         "",
-        f"Command (from the repository root): `{res['invocation']}` at commit `{res['git_commit']}`.",
+        f"Command (from the repository root): `{res['invocation']}` at commit `{res['git_commit']}`"
+        + (f" with uncommitted changes to {', '.join(f'`{f}`' for f in res['uncommitted'])}."
+           if res.get("uncommitted") else "."),
         f"Machine: {m['cpu']}, {m['logical_cpus']} logical CPUs (shared), {m['platform']}, "
         f"torch {m['torch']}.",
         f"Each case damages a copy of one finished run (`{res['base_command']}`) or, for the demo "
@@ -302,7 +315,7 @@ def main() -> int:
     from machine import machine_info  # beside this script
     from soak_resume import _git_commit
 
-    commit = _git_commit()
+    commit, uncommitted = _git_commit(), uncommitted_files()
     bases = {"run": args.work / "finished", "demos": args.work / "demo_store"}
     for key, cmd, done in (("run", adapt_cmd(bases["run"], args.runs, args.budget), "summary.json"),
                            ("demos", demos_cmd(bases["demos"], 2), "episode_000001.parquet")):
@@ -320,6 +333,7 @@ def main() -> int:
         "benchmark": "corruption",
         "invocation": "OMP_NUM_THREADS=1 python benchmarks/corruption.py " + " ".join(sys.argv[1:]),
         "git_commit": commit,
+        "uncommitted": uncommitted,
         "base_command": " ".join(["unisteer", *adapt_cmd(Path("WORK/finished"), Path("RUNS"),
                                                          args.budget)[3:]]),
         "demo_store_command": " ".join(["unisteer", *demos_cmd(Path("WORK/demo_store"), 2)[3:]]),
