@@ -264,15 +264,16 @@ def run_case(name: str, bases: dict[str, Path], work: Path, runs: Path, budget: 
     }
 
 
-def uncommitted_files() -> list[str]:
-    """Tracked files with uncommitted changes (``git status``), recorded beside the commit: the
-    code the cases ran is the commit plus these."""
+def uncommitted_files(outputs: tuple[Path, ...] = ()) -> list[str]:
+    """Tracked files with uncommitted changes (``git status``; this benchmark's own ``outputs``
+    left out), recorded beside the commit: the code the cases ran is the commit plus these."""
     try:
         out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
                              text=True, check=True).stdout
     except (OSError, subprocess.CalledProcessError):
         return []
-    return sorted(line[3:] for line in out.splitlines() if line.strip())
+    skip = {str(p) for p in outputs}
+    return sorted(f for line in out.splitlines() if line.strip() and (f := line[3:]) not in skip)
 
 
 def to_markdown(res: dict[str, Any]) -> str:
@@ -315,7 +316,7 @@ def main() -> int:
     from machine import machine_info  # beside this script
     from soak_resume import _git_commit
 
-    commit, uncommitted = _git_commit(), uncommitted_files()
+    commit, uncommitted = _git_commit(), uncommitted_files((args.json, args.md))
     bases = {"run": args.work / "finished", "demos": args.work / "demo_store"}
     for key, cmd, done in (("run", adapt_cmd(bases["run"], args.runs, args.budget), "summary.json"),
                            ("demos", demos_cmd(bases["demos"], 2), "episode_000001.parquet")):
