@@ -264,18 +264,6 @@ def run_case(name: str, bases: dict[str, Path], work: Path, runs: Path, budget: 
     }
 
 
-def uncommitted_files(outputs: tuple[Path, ...] = ()) -> list[str]:
-    """Tracked files with uncommitted changes (``git status``; this benchmark's own ``outputs``
-    left out), recorded beside the commit: the code the cases ran is the commit plus these."""
-    try:
-        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                             text=True, check=True).stdout
-    except (OSError, subprocess.CalledProcessError):
-        return []
-    skip = {str(p) for p in outputs}
-    return sorted(f for line in out.splitlines() if line.strip() and (f := line[3:]) not in skip)
-
-
 def to_markdown(res: dict[str, Any]) -> str:
     m = res["machine"]
     out = [
@@ -314,7 +302,7 @@ def main() -> int:
     p.add_argument("--md", type=Path, default=Path("docs/results/corruption.md"))
     args = p.parse_args()
     from machine import machine_info  # beside this script
-    from soak_resume import _git_commit
+    from soak_resume import _git_commit, uncommitted_files
 
     commit, uncommitted = _git_commit(), uncommitted_files((args.json, args.md))
     bases = {"run": args.work / "finished", "demos": args.work / "demo_store"}

@@ -227,6 +227,18 @@ def _git_commit() -> str | None:
     return out.stdout.strip()
 
 
+def uncommitted_files(outputs: tuple[Path, ...] = ()) -> list[str]:
+    """Tracked files with uncommitted changes (``git status``; this benchmark's own ``outputs``
+    left out), recorded beside the commit: the code the cases ran is the commit plus these."""
+    try:
+        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                             text=True, check=True).stdout
+    except (OSError, subprocess.CalledProcessError):
+        return []
+    skip = {str(p) for p in outputs}
+    return sorted(f for line in out.splitlines() if line.strip() and (f := line[3:]) not in skip)
+
+
 def to_markdown(res: dict[str, Any]) -> str:
     """A short results page of one soak (the JSON has every piece)."""
     m, rs, rm = res["machine"], res["resume_summary"], res["resume_metric_records"]
@@ -236,7 +248,10 @@ def to_markdown(res: dict[str, Any]) -> str:
         "# Resume soak: SIGKILL at random moments, resume, compare with a straight run",
         "",
         f"Command (from the repository root): `{res['invocation']}`",
-        f"at commit `{res['git_commit']}`; every piece runs `{res['command']}`.",
+        f"at commit `{res['git_commit']}`"
+        + (f" with uncommitted changes to {', '.join(f'`{f}`' for f in res['uncommitted'])}"
+           if res.get("uncommitted") else "")
+        + f"; every piece runs `{res['command']}`.",
         f"Machine: {m['cpu']}, {m['logical_cpus']} logical CPUs ({m['note']}), {m['platform']}, "
         f"torch {m['torch']}, 1 thread.",
         "",
@@ -261,8 +276,9 @@ def to_markdown(res: dict[str, Any]) -> str:
         f"Resumes: {rs.get('resumes')} (a kill before the first checkpoint restarts the run); correction "
         f"records written after a checkpoint and set aside: {rs.get('set_aside')}, regenerated "
         f"identically by a replayed round that reached its checkpoint {rs.get('replay_matched')}, differing "
-        f"{rs.get('replay_mismatched')}; torn final records moved aside: {rm['torn_records']} "
-        f"({rm['torn_bytes']} bytes; counted in the `resume` records of `metrics.jsonl`).",
+        f"{rs.get('replay_mismatched')}; torn final records moved aside: {rm['torn_records']} of the "
+        f"journal ({rm['torn_bytes']} bytes), {rm.get('metrics_torn_records', 0)} of `metrics.jsonl` "
+        f"({rm.get('metrics_torn_bytes', 0)} bytes); counted in the `resume` records of `metrics.jsonl`.",
         "",
         f"Target (issue 13): 0 lost, 0 duplicated, metrics identical: **{'met' if ok else 'not met'}**.",
         "",
@@ -286,6 +302,7 @@ def main() -> int:
     p.add_argument("--md", type=Path, default=Path("docs/results/soak_resume.md"))
     args = p.parse_args()
     commit = _git_commit()  # at the start: the code every piece runs
+    uncommitted = uncommitted_files((args.json, args.md))
     if args.work.exists() and any(args.work.iterdir()):
         raise SystemExit(f"{args.work} is not empty; remove it or pass another --work")
     args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -297,6 +314,7 @@ def main() -> int:
     res["machine"] = {**machine_info(threads=1), "note": "2 cores shared with another job"}
     res["work_dir"] = str(args.work)
     res["git_commit"] = commit
+    res["uncommitted"] = uncommitted
     res["invocation"] = "OMP_NUM_THREADS=1 python benchmarks/soak_resume.py " + " ".join(sys.argv[1:])
     print(f"resume soak: {args.method}, budget {args.budget}, {res['rounds']} rounds, "
           f"{res['kills']} SIGKILLs at {args.min_delay:g}-{res['delay_range_s'][1]:.1f} s")
