@@ -3,6 +3,7 @@ they are acknowledged, and a run through ``AsyncAdaptation`` (no timed assertion
 
 from __future__ import annotations
 
+import sys
 import threading
 import time
 
@@ -132,10 +133,10 @@ def test_async_run_learns_while_acting_journals_before_ack_and_keeps_the_utd(tmp
     acting, during = [False], []  # is the actor executing a chunk; was it, at each SAC step
     real_execute, real_rl = run._execute, run.learner.steps["rl"]
 
-    def execute(actions):
+    def execute(actions, **kwargs):
         acting[0] = True
         try:
-            return real_execute(actions)
+            return real_execute(actions, **kwargs)
         finally:
             acting[0] = False
 
@@ -145,10 +146,14 @@ def test_async_run_learns_while_acting_journals_before_ack_and_keeps_the_utd(tmp
 
     run._execute, run.learner.steps["rl"] = execute, rl_step
     before = [p.detach().clone() for p in run.agent.actor.parameters()]
+    interval, seen = sys.getswitchinterval(), []
+    real_round = run._play_round
+    run._play_round = lambda rs, bar: (seen.append(sys.getswitchinterval()), real_round(rs, bar))
     try:
         summary = run.run()
     finally:
         run.close()
+    assert seen and set(seen) == {LAG1.switch_interval_s} and sys.getswitchinterval() == interval
     assert any(during) and not all(during)  # the learner updated while the robot moved (and not only)
     rounds = read_metrics(tmp_path / "run", "round")
     n = sum(r["human/chunks"] for r in rounds)

@@ -22,6 +22,7 @@ while more credits are queued); ``None`` never waits, as on a robot.
 
 from __future__ import annotations
 
+import sys
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -53,6 +54,11 @@ class AsyncOptions:
     """Update steps between weight publications (the learner also publishes when it goes idle)."""
     deadline_s: float = 600.0
     """How long the actor waits for the learner at a round end or a lag bound before it raises."""
+    switch_interval_s: float | None = 0.0005
+    """Python's thread switch interval for the run (``sys.setswitchinterval``; restored after):
+    how long the control thread may wait for the interpreter lock while the learner holds it.
+    Python's 5 ms default doubled UniSteer's p99 control period on the shared 2-core machine
+    (docs/async.md); ``None`` leaves it as it is."""
 
     def __post_init__(self) -> None:
         if self.pace_hz is not None and not self.pace_hz > 0:
@@ -61,6 +67,8 @@ class AsyncOptions:
             raise ValueError(f"max_lag_chunks must be None or >= 0, got {self.max_lag_chunks}")
         if self.publish_every < 1 or not self.deadline_s > 0:
             raise ValueError("publish_every must be >= 1 and deadline_s > 0")
+        if self.switch_interval_s is not None and not self.switch_interval_s > 0:
+            raise ValueError(f"switch_interval_s must be None or > 0, got {self.switch_interval_s}")
 
 
 class AsyncAdaptation(Adaptation):
@@ -156,7 +164,7 @@ class AsyncAdaptation(Adaptation):
             self._loads += 1
         self._staleness.append(self.learner.steps_done - self.acting.num_updates)
 
-    def _execute(self, actions: np.ndarray):
+    def _execute(self, actions: np.ndarray, *, takeover: bool = False):
         """Execute a chunk, each step at its tick of the pacer (if any)."""
         if self.pacer is None:
             return execute_chunk(self.env, actions)
@@ -167,7 +175,7 @@ class AsyncAdaptation(Adaptation):
             if done[0] < n:
                 self.pacer.wait()
 
-        self.pacer.wait(boundary=True)
+        self.pacer.wait(boundary=True, takeover=takeover)
         return execute_chunk(self.env, actions, on_step=on_step)
 
     def _episode(self, rs: RoundStats, *, pure: bool, bar: tqdm) -> None:
@@ -193,7 +201,7 @@ class AsyncAdaptation(Adaptation):
             decision = self.human.intervene(self.env, obs, proposed) if self.human else None
             corrected = decision is not None and decision.chunk is not None
             chunk = decision.chunk if corrected else proposed
-            res = self._execute(chunk[: self.steered.execute_steps])
+            res = self._execute(chunk[: self.steered.execute_steps], takeover=corrected)
             next_cond = self.steered.encode(res.obs)
             next_actor_obs = self.steered.actor_obs(res.obs, cond=next_cond)
             flags = dict(terminated=res.terminated, truncated=res.truncated)
@@ -270,7 +278,11 @@ class AsyncAdaptation(Adaptation):
             self.learner.credit(self._restored_pending)
             self._restored_pending = []
         self.learner.start()  # paused until the first round starts
+        interval = sys.getswitchinterval()
+        if self.options.switch_interval_s is not None:
+            sys.setswitchinterval(self.options.switch_interval_s)
         try:
             return super().run(max_rounds=max_rounds)
         finally:
             self.learner.stop()
+            sys.setswitchinterval(interval)

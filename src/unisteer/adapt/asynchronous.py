@@ -147,12 +147,13 @@ class LockedBuffer:
 
 class Pacer:
     """Real-time pacing of control steps at ``hz``: :meth:`wait` sleeps until the next tick and
-    records the period since the previous step (seconds) in ``periods``, and in ``boundary``
-    whether that step began a chunk (the period then holds the chunk-boundary work: weights, actor,
-    decoder, the human). A late step fires at once; late by less than a period, the schedule holds
-    (the next period is shorter by as much), late by a period or more, it restarts from that step
-    (no burst of catch-up steps). :meth:`restart` begins an episode (the pause between episodes is
-    no period)."""
+    records the period since the previous step (seconds) in ``periods``, in ``boundary`` whether
+    that step began a chunk (the period then holds the chunk-boundary work: weights, actor, decoder,
+    the human's decision) and in ``takeover`` whether that chunk was the human's (the simulated
+    human planned it in that period). A late step fires at once; late by less than a period, the
+    schedule holds (the next period is shorter by as much), late by a period or more, it restarts
+    from that step (no burst of catch-up steps). :meth:`restart` begins an episode (the pause
+    between episodes is no period)."""
 
     def __init__(self, hz: float) -> None:
         if not hz > 0:
@@ -160,13 +161,14 @@ class Pacer:
         self.period = 1.0 / hz
         self.periods: list[float] = []
         self.boundary: list[bool] = []
+        self.takeover: list[bool] = []
         self._next: float | None = None
         self._last: float | None = None
 
     def restart(self) -> None:
         self._next = self._last = None
 
-    def wait(self, *, boundary: bool = False) -> None:
+    def wait(self, *, boundary: bool = False, takeover: bool = False) -> None:
         now = time.perf_counter()
         if self._next is not None and now < self._next:
             time.sleep(self._next - now)
@@ -175,6 +177,7 @@ class Pacer:
         if self._last is not None:
             self.periods.append(now - self._last)
             self.boundary.append(boundary)
+            self.takeover.append(takeover)
         self._last = now
         # A step late by less than a period keeps the schedule (the next wait is that much shorter,
         # so sleep overshoot does not accumulate into a slower clock); a missed tick restarts it.

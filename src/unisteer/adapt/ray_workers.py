@@ -145,8 +145,8 @@ class SimWorker:
         "incarnation", "version" (loaded), "chunks": [...], "episodes": [...]}``: per chunk
         ``actor_obs``, ``z`` (None for a correction), ``reward``, ``next_actor_obs``, ``flags``,
         ``steps``, ``corrected`` and, corrected, ``action_h: (H, 7)`` and ``cond`` for the learner's
-        inversion; per finished episode its success and chunk counts; ``periods`` / ``boundary``:
-        the control periods (s) of this call's steps when paced (as :class:`Pacer`)."""
+        inversion; per finished episode its success and chunk counts; ``periods`` / ``boundary`` /
+        ``takeover``: the control periods (s) of this call's steps when paced (as :class:`Pacer`)."""
         import ray
 
         self.calls += 1
@@ -174,7 +174,7 @@ class SimWorker:
             decision = self.human.intervene(self.env, self.obs, proposed) if self.human else None
             corrected = decision is not None and decision.chunk is not None
             chunk = decision.chunk if corrected else proposed
-            res = self._execute(chunk[: self.steered.execute_steps])
+            res = self._execute(chunk[: self.steered.execute_steps], takeover=corrected)
             next_cond = self.steered.encode(res.obs)
             next_actor_obs = self.steered.actor_obs(res.obs, cond=next_cond)
             row = {"actor_obs": self.actor_obs, "reward": float(res.reward), "next_actor_obs": next_actor_obs,
@@ -197,13 +197,14 @@ class SimWorker:
                 if self.pacer:
                     self.pacer.restart()
         out = {"slot": self.slot, "incarnation": self.incarnation, "version": self.acting.version,
-               "chunks": chunks, "episodes": episodes, "periods": [], "boundary": []}
+               "chunks": chunks, "episodes": episodes, "periods": [], "boundary": [], "takeover": []}
         if self.pacer:
-            out.update(periods=list(self.pacer.periods), boundary=list(self.pacer.boundary))
-            del self.pacer.periods[:], self.pacer.boundary[:]
+            out.update(periods=list(self.pacer.periods), boundary=list(self.pacer.boundary),
+                       takeover=list(self.pacer.takeover))
+            del self.pacer.periods[:], self.pacer.boundary[:], self.pacer.takeover[:]
         return out
 
-    def _execute(self, actions: np.ndarray) -> Any:
+    def _execute(self, actions: np.ndarray, *, takeover: bool = False) -> Any:
         """Execute a chunk, each step at its tick of the pacer (if any)."""
         from unisteer.envs import execute_chunk
 
@@ -216,7 +217,7 @@ class SimWorker:
             if done[0] < n:
                 self.pacer.wait()
 
-        self.pacer.wait(boundary=True)
+        self.pacer.wait(boundary=True, takeover=takeover)
         return execute_chunk(self.env, actions, on_step=on_step)
 
 
@@ -251,9 +252,11 @@ class RayAdaptation(Adaptation):
         self.deadlines: dict[int, float] = {}  # slot -> when its oldest call (or start) is late
         self.periods: list[float] = []  # the workers' control periods (s), as they arrive
         self.boundary: list[bool] = []
+        self.takeover: list[bool] = []
         self._weights_ref: list[Any] | None = None
         self._pending: deque[str] = deque()
         self._unpublished = 0
+        self.steps_done, self.busy_seconds = 0, 0.0  # update steps run, their wall time (s)
         self.versions_seen: list[int] = []  # the weight version each received chunk was acted with
 
     # ------------------------------------------------------------------ workers
@@ -304,6 +307,7 @@ class RayAdaptation(Adaptation):
         self.batches += 1
         self.periods.extend(batch["periods"])
         self.boundary.extend(batch["boundary"])
+        self.takeover.extend(batch["takeover"])
         for row in batch["chunks"]:
             obs, next_obs, flags = row["actor_obs"], row["next_actor_obs"], row["flags"]
             reward = self._chunk_reward(row["reward"], flags["terminated"])
@@ -378,6 +382,9 @@ class RayAdaptation(Adaptation):
         busy = set(self.inflight.values()) | set(self.starting.values())
         for slot in sorted(busy):
             if now > self.deadlines[slot]:
+                mine = [r for r, s in (*self.starting.items(), *self.inflight.items()) if s == slot]
+                if ray.wait(mine[:1], timeout=0)[0]:  # it answered while the learner was busy
+                    continue
                 what = "start" if slot in self.starting.values() else "answer"
                 limit = self.options.startup_s if what == "start" else self.options.deadline_s
                 self._replace(slot, f"did not {what} within {limit:g} s")
@@ -388,7 +395,10 @@ class RayAdaptation(Adaptation):
         while self.state.episodes < target and self.state.env_steps < self.cfg.total_env_steps:
             self._poll(rs, bar, 0.0 if self._pending else 0.05)
             if self._pending:
+                start = time.perf_counter()
                 steps[self._pending.popleft()]()
+                self.busy_seconds += time.perf_counter() - start
+                self.steps_done += 1
                 self._unpublished += 1
                 if self._unpublished >= self.options.publish_every:
                     self._publish()
