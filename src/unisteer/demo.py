@@ -1,8 +1,10 @@
 """``unisteer demo``: the main job on the built-in default (what ``make demo`` runs).
 
-A short UniSteer adaptation of the pick_spoon base policy with the simulated human: records the
-30 demonstrations and pretrains the base policy on a first run (cached under ``runs/``), adapts
-under the deployment shift and prints the before/after ID / OOD / Overall table.
+A short UniSteer adaptation of the default base (the shipped generalist warmed up on pick_spoon)
+with the simulated human: records the 30 demonstrations and warms the generalist up on a first run
+(cached under ``runs/``), adapts for 4 000 env steps under the deployment shift and prints the
+before/after table of :func:`unisteer.adapt.commands.result_table` (both evaluation modes, 95 %
+intervals).
 """
 
 from __future__ import annotations

@@ -1,4 +1,5 @@
-"""A pretrained pick_spoon base policy shared by the adaptation tests (about 20 s to build)."""
+"""A pretrained pick_spoon base policy shared by the adaptation tests: the task base (`base="task"`,
+about 20 s to build), not the default generalist warm-up (minutes)."""
 
 from pathlib import Path
 
@@ -16,9 +17,17 @@ def runs_dir(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def base_policy_dir(runs_dir) -> Path:
-    return pretrain(AdaptConfig(task="pick_spoon").pretrain_spec(), runs_dir=runs_dir, progress=False)
+    spec = AdaptConfig(task="pick_spoon", base="task").pretrain_spec()
+    return pretrain(spec, runs_dir=runs_dir, progress=False)
 
 
 @pytest.fixture
 def base_policy(base_policy_dir) -> FlowMatchingPolicy:
     return FlowMatchingPolicy.load(base_policy_dir)
+
+
+@pytest.fixture(scope="session")
+def default_base_policy_dir(runs_dir) -> Path:
+    """The default base (the shipped generalist warmed up on the 30 pick_spoon demos; about a
+    minute on a free core), for the tests of what the defaults claim."""
+    return pretrain(AdaptConfig(task="pick_spoon").pretrain_spec(), runs_dir=runs_dir, progress=False)

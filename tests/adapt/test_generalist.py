@@ -74,7 +74,8 @@ def test_pretrain_dispatches_on_the_base_and_the_config_selects_it():
     cfg = AdaptConfig(base="generalist")
     spec = cfg.pretrain_spec()
     assert spec.base == "generalist" and spec.name == warmup_name(spec)
-    assert "-warmup-generalist-" in spec.name and spec.name != AdaptConfig().pretrain_spec().name
+    assert "-warmup-generalist-" in spec.name and spec.name != AdaptConfig(base="task").pretrain_spec().name
+    assert AdaptConfig().base == "generalist"  # the default base
     strict = AdaptConfig(base="generalist_strict").pretrain_spec()
     assert "-strict-" in strict.name and strict.name != spec.name
     with pytest.raises(ValueError, match="base must be one of"):

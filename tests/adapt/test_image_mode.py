@@ -50,7 +50,7 @@ def test_image_pretraining_has_its_own_checkpoint(image_policy_dir):
 def test_one_corrected_image_episode_then_reload(tmp_path, image_policy_dir, actor_obs):
     runs, policy_dir = image_policy_dir
     cfg = AdaptConfig(
-        task="pick_spoon", method="unisteer", obs_mode="image", actor_obs=actor_obs,
+        task="pick_spoon", base="task", method="unisteer", obs_mode="image", actor_obs=actor_obs,
         n_demos=SPEC["n_demos"], policy_steps=SPEC["steps"], warmup_episodes=0,
         episodes_per_round=1, pure_human_per_round=1, total_env_steps=10_000,
         sft_max_error=None,  # a 40-step policy reproduces few corrections in bound: supervise all
@@ -118,7 +118,7 @@ def test_state_mode_rejects_an_image_policy(tmp_path, image_policy_dir):
 def test_action_space_methods_record_frames_and_fine_tune_on_them(tmp_path, image_policy_dir, method):
     runs, _ = image_policy_dir
     cfg = AdaptConfig(
-        task="pick_spoon", method=method, obs_mode="image", n_demos=SPEC["n_demos"],
+        task="pick_spoon", base="task", method=method, obs_mode="image", n_demos=SPEC["n_demos"],
         policy_steps=SPEC["steps"], episodes_per_round=1, pure_human_per_round=1, dagger_steps_per_round=3,
     )
     cls = DAgger if method == "dagger" else HGDAgger

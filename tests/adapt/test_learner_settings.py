@@ -11,7 +11,7 @@ from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.loop import Adaptation
 from unisteer.adapt.metrics import read_metrics
 
-SMALL = dict(task="pick_spoon", episodes_per_round=4, warmup_episodes=2, eval_every_rounds=1)
+SMALL = dict(task="pick_spoon", base="task", episodes_per_round=4, warmup_episodes=2, eval_every_rounds=1)
 TIED = dict(
     method="unisteer",
     noise_param="tied",

@@ -14,7 +14,8 @@ from unisteer.adapt.loop import Adaptation
 from unisteer.envs import make
 from unisteer.eval.agents import load_policy
 
-CFG = AdaptConfig(method="dsrl", task="pick_spoon", total_env_steps=10_000, seed=1, episodes_per_round=1,
+CFG = AdaptConfig(method="dsrl", task="pick_spoon", base="task", total_env_steps=10_000, seed=1,
+                  episodes_per_round=1,
                   warmup_episodes=1, eval_every_rounds=100, utd_ratio=1, burst_updates=0)
 
 

@@ -13,13 +13,14 @@ from unisteer.adapt.pretrain import pretrain
 @pytest.fixture(scope="session")
 def exp_runs_dir(tmp_path_factory) -> Path:
     runs = tmp_path_factory.mktemp("exp_runs")
-    pretrain(AdaptConfig(task="pick_spoon").pretrain_spec(), runs_dir=runs, progress=False)
+    pretrain(AdaptConfig(task="pick_spoon", base="task").pretrain_spec(), runs_dir=runs, progress=False)
     return runs
 
 
 TINY_ARGS = [
     "experiment", "paper", "--preset", "quick", "--tasks", "pick_spoon", "--methods", "unisteer,dsrl",
-    "--seeds", "0", "--budget", "100", "--tables", "1,3", "--set", "burst_updates=0", "--no-progress",
+    "--seeds", "0", "--budget", "100", "--tables", "1,3", "--set", "burst_updates=0", "--set", "base=task",
+    "--no-progress",
     "--runs", "runs",
 ]  # fmt: skip
 """A two-run plan (UniSteer and DSRL, seed 0, 100 env steps, Tables 1 and 3), run from a folder

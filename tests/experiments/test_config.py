@@ -48,9 +48,11 @@ def test_budget_maps_to_paper_minutes():
     assert paper_env_steps("pick_spoon") == 81_000  # 45 min at 30 Hz
     assert paper_env_steps("fold_towel") == 180_000
     rows = {r["task"]: r for r in get_preset("full").budget_table()}
-    assert rows["pick_spoon"]["env_steps"] == 3000
-    assert rows["pick_spoon"]["robot_minutes"] == pytest.approx(3000 / 30 / 60)
-    assert rows["insert_square"]["fraction_of_paper"] == pytest.approx(4000 / 108_000)
+    assert rows["pick_spoon"]["env_steps"] == 8100  # the default: 10 % of the paper's minutes
+    assert rows["pick_spoon"]["robot_minutes"] == pytest.approx(8100 / 30 / 60)
+    assert rows["insert_square"]["fraction_of_paper"] == pytest.approx(10_800 / 108_000)
+    third = {r["task"]: r for r in get_preset("full", budget_scale=1 / 27).budget_table()}
+    assert third["pick_spoon"]["env_steps"] == 3000 and third["fold_towel"]["env_steps"] == 6700
 
 
 def test_a_method_cannot_get_its_own_shared_setting():

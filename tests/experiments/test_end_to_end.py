@@ -24,6 +24,8 @@ ARGS = [
     "200",
     "--tables",
     "1,3",
+    "--set",
+    "base=task",
 ]
 
 
@@ -41,6 +43,7 @@ def test_reduced_preset_end_to_end_and_resume(tmp_path, exp_runs_dir, capsys):
             seeds=(0, 1),
             budget=200,
             tables=(1, 3),
+            common={"base": "task"},
         )
     )
     assert len(plan.runs) == 4

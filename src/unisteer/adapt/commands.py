@@ -130,11 +130,7 @@ def run_adapt(args: argparse.Namespace) -> int:
         summary = run.run()
     finally:
         run.close()
-    init, final = summary["initial"], summary["final"]
-    print("| policy | ID | OOD | Overall |\n|---|---|---|---|")
-    for name, rec in (("initial", init), (cfg.method, final)):
-        cells = [rec.get(f"eval/{s}") for s in ("id", "ood", "overall")]
-        print(f"| {name} | " + " | ".join("-" if c is None else f"{100 * c:.1f}%" for c in cells) + " |")
+    print(result_table(cfg.method, summary["initial"], summary["final"]))
     print(
         json.dumps(
             {
@@ -145,6 +141,33 @@ def run_adapt(args: argparse.Namespace) -> int:
         )
     )
     return 0
+
+
+MODE_LABELS = {"initial": {"mode": "z = 0", "sample": "z ~ N(0, I)"}}
+"""How each evaluation mode reads for the frozen base (an adapted noise actor: its mean / a draw)."""
+
+
+def result_table(method: str, initial: dict[str, Any], final: dict[str, Any]) -> str:
+    """The before/after table ``adapt`` and ``demo`` print: one row per policy and evaluation mode
+    (the frozen base decoded from z = 0 and from z ~ N(0, I); the adapted policy's ``mode`` and
+    ``sample``), each split as ``success % [95 % Wilson interval] (successes/trials)``."""
+    from unisteer.adapt.config import EVAL_MODES
+    from unisteer.eval import wilson
+
+    def cell(rec: dict[str, Any], mode: str, split: str) -> str:
+        k, n = rec.get(f"eval/{mode}/{split}_successes"), rec.get(f"eval/{mode}/{split}_trials")
+        if k is None or not n:
+            return "-"
+        lo, hi = wilson(int(k), int(n))
+        return f"{100 * k / n:.0f}% [{100 * lo:.0f}-{100 * hi:.0f}] ({k}/{n})"
+
+    lines = ["| policy | noise | ID | OOD | Overall |", "|---|---|---|---|---|"]
+    for name, rec in (("initial", initial), (method, final)):
+        for mode in EVAL_MODES:
+            label = MODE_LABELS.get(name, {}).get(mode, mode)
+            cells = " | ".join(cell(rec, mode, split) for split in ("id", "ood", "overall"))
+            lines.append(f"| {name} | {label} | {cells} |")
+    return "\n".join(lines)
 
 
 def _bound(text: str) -> float | None:
@@ -219,9 +242,9 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="state (object poses) or image (side + wrist cameras + proprio; its own checkpoint)",
     )
     p.add_argument(
-        "--base", choices=("task", "generalist", "generalist_strict"), default="task",
-        help="task: fit the demos alone; generalist: warm the multi-task generalist up on them "
-        "(pretrains the generalist on the simulated corpus first if it is not cached)",
+        "--base", choices=("task", "generalist", "generalist_strict"), default="generalist",
+        help="generalist (default, as adapt): warm the multi-task generalist up on the demos (the "
+        "shipped generalist, or pretrained on the simulated corpus if absent); task: fit the demos alone",
     )
     p.set_defaults(func=run_pretrain)
 

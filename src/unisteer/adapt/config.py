@@ -54,10 +54,11 @@ class AdaptConfig:
     policy_steps: int | None = None
     """Pretraining gradient steps (None: the preset's ``train_steps``; with ``base="generalist"``
     the warm-up's, default ``unisteer.adapt.generalist.WARMUP_STEPS``)."""
-    base: str = "task"
-    """The frozen base policy: ``task`` (fitted to the ``n_demos`` demonstrations alone, preset
-    ``policy_preset``) or ``generalist`` (the multi-task generalist pretrained on the simulated
-    corpus, warmed up on the same demonstrations; docs/policy.md "The generalist") or
+    base: str = "generalist"
+    """The frozen base policy: ``generalist`` (the default, the pi0-like case: the multi-task
+    generalist pretrained on the simulated corpus, warmed up on the same demonstrations;
+    docs/policy.md "The generalist"), ``task`` (fitted to the ``n_demos`` demonstrations alone,
+    preset ``policy_preset``; the tests use it, it pretrains in ~20 s) or
     ``generalist_strict`` (its strict corpus: OOD bands and deployment conditions held out too)."""
     demo_noise: float = 0.002
     """Position noise std (m) of the demonstrator that records the pretraining demos."""
@@ -153,8 +154,10 @@ class AdaptConfig:
     """What L_demo supervises: ``mean`` (``b * tanh(mu(s))``) or ``sample`` (a draw ``z ~ psi``)."""
     sft_batch_size: int = 64
     """Demo-buffer rows per SFT step."""
-    sft_updates_per_chunk: int = 2
-    """SFT steps per executed chunk once the demo buffer is non-empty."""
+    sft_updates_per_chunk: int = 20
+    """SFT steps per executed chunk once the demo buffer is non-empty. 20 = the presets' UTD: one
+    SFT step per SAC update, Algorithm 1's pairing (measured: 2 per chunk, against 20 SAC steps,
+    never fits the corrections online; docs/rl.md "UniSteer's update schedule")."""
     target_clip: float = 0.98
     """SFT targets are kept within ``+- target_clip * b`` (the actor cannot reach beyond ``b``)."""
     target_handling: str = "project"

@@ -1,13 +1,13 @@
 """``full``: the reproduction of Tables 1-4 and Figure 3 on all four tasks, 3 seeds.
 
-Budget: the paper's minutes per task scaled by 1/27 (45 min -> 3 000 steps = 1.7 robot minutes;
-60 min -> 4 000 steps = 2.2; 100 min -> 6 700 steps = 3.7), the same for every method. Rounds of 8
-episodes (the paper's: DAgger's 8 human trajectories per round), 1 pure-human trajectory per round
-for UniSteer, an evaluation after every round. Measured: 54 min with ``--jobs 2`` on 2 free
-cores (docs/results/paper/RUN.md) with the learner and protocol of that run (2 updates per chunk,
-one evaluation mode). The current defaults (20 updates per chunk and a burst, both evaluation
-modes, HG-DAgger added) make a noise-space run 2-5 times slower (docs/results/settings/), so
-expect several hours; resumable in pieces with ``--resume``.
+Budget: the paper's robot minutes per task scaled by ``budget_scale``, default 0.1 (the least the
+reproduction issue accepts: 45 min -> 8 100 steps = 4.5 robot minutes; 60 min -> 10 800 = 6.0;
+100 min -> 18 000 = 10.0), the same for every method. Rounds of 8 episodes (the paper's: DAgger's
+8 human trajectories per round), 1 pure-human trajectory per round for UniSteer, an evaluation
+after every round. The earlier default, 1/27 of the paper's minutes with the learner and protocol
+of that time, took 54 min with ``--jobs 2`` (docs/results/paper/RUN.md); at 0.1 with the current
+defaults expect about 4 hours of wall time on 2 free cores for Table 1 (docs/experiments.md has
+the measured figure); resumable in pieces with ``--resume``.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ TASKS = ("pick_spoon", "stack_blocks", "insert_square", "fold_towel")
 def make(
     *,
     seeds: tuple[int, ...] = (0, 1, 2),
-    budget_scale: float = 1 / 27,
+    budget_scale: float = 0.1,
     budget: int | None = None,
     tasks: tuple[str, ...] = TASKS,
     methods: tuple[str, ...] = ("unisteer", "dsrl", "dagger", "hg_dagger"),
@@ -47,6 +47,6 @@ def make(
         warmup_episodes=4,
         eval_every_rounds=1,
         table3_max_samples=2000,
-        expected_minutes=54.0,
+        expected_minutes=240.0,
         common=common,
     )
