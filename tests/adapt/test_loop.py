@@ -70,28 +70,27 @@ def test_dsrl_learns_only_in_noise_space(tmp_path, base_policy):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="does not hold since 7ebfb8b (perception bias in the deployment shift): final Overall "
-    "UniSteer 10 % / 5 % vs DSRL 20 % / 20 % (seeds 0 / 1; 559c448, before it, passed the one-seed "
-    "version); strict: an XPASS means the claim holds again, remove this marker",
-)
-def test_unisteer_beats_dsrl_at_the_same_budget(tmp_path, base_policy):
-    """pick_spoon under the shift: the base policy fails every OOD placement. With the same
-    interaction budget, human corrections inverted into noise targets beat noise-space RL alone on
-    each of two seeds (a light learner, 2 updates per chunk and no burst, and evaluations only at the
-    start and the end keep it a few minutes)."""
+def test_unisteer_beats_dsrl_at_the_same_budget(tmp_path, default_base_policy_dir):
+    """pick_spoon under the shift on the default base (the warmed-up generalist, which the z = 0
+    decode solves 1 time in 20): with the same interaction budget and learner, corrections inverted
+    into noise targets beat noise-space RL alone on each of two seeds, by a margin larger than the
+    20-trial noise. A light learner (2 SAC updates per chunk with one actor step, no burst; the
+    default 20 SFT steps per chunk) and evaluations only at the start and the end keep it a few
+    minutes; docs/rl.md "UniSteer's update schedule" has the full-size runs."""
+    from unisteer.policies import FlowMatchingPolicy
+
+    policy = FlowMatchingPolicy.load(default_base_policy_dir)
     finals: dict[str, list[float]] = {"unisteer": [], "dsrl": []}
     for seed in (0, 1):
         for method in finals:
-            cfg = AdaptConfig(method=method, total_env_steps=2000, seed=seed, utd_ratio=2, burst_updates=0,
-                              eval_every_rounds=1000)
-            _run(cfg, tmp_path / f"{method}{seed}", base_policy)
+            cfg = AdaptConfig(method=method, total_env_steps=1500, seed=seed, utd_ratio=2,
+                              actor_update_every=2, burst_updates=0, eval_every_rounds=1000)
+            _run(cfg, tmp_path / f"{method}{seed}", policy)
             summary = json.loads((tmp_path / f"{method}{seed}" / "summary.json").read_text())
-            assert summary["initial"]["eval/ood"] == 0.0
-            assert 2000 <= summary["env_steps"] < 2600
+            assert summary["initial"]["eval/overall"] <= 0.15  # the frozen base's z = 0 decode
+            assert 1500 <= summary["env_steps"] < 2100
             finals[method].append(summary["final"]["eval/overall"])
-    assert all(u > d for u, d in zip(finals["unisteer"], finals["dsrl"], strict=True)), finals
+    assert all(u >= d + 0.25 for u, d in zip(finals["unisteer"], finals["dsrl"], strict=True)), finals
 
 
 def test_corrections_land_in_both_buffers_and_invert_back(tmp_path, base_policy):
