@@ -28,7 +28,8 @@ from unisteer.adapt.run import RunBase
 from unisteer.rl import ReplayBuffer, SACAgent, StateEncoder, get_preset
 from unisteer.rl.journal import read_journal
 
-SMALL = dict(task="pick_spoon", method="unisteer", learner="async", episodes_per_round=2, warmup_episodes=1,
+SMALL = dict(task="pick_spoon", base="task", method="unisteer", learner="async", episodes_per_round=2,
+             warmup_episodes=1,
              utd_ratio=1, sft_updates_per_chunk=1, burst_updates=5, total_env_steps=200,
              target_handling="clamp", inversion_iters=4)
 """About 2.5 s: 4 episodes in 2 rounds, 1 SAC + 1 SFT step per chunk, cheap inversions."""
@@ -62,7 +63,11 @@ def test_the_actor_loads_only_complete_increasing_versions():
         live[snap.version] = state_checksum({n: m.state_dict() for n, m in modules.items()})
 
     board.on_publish = record
-    learner = BackgroundLearner({"rl": lambda: agent.update(buf.sample(32))},
+    def step() -> None:
+        agent.update(buf.sample(32))
+        time.sleep(0.002)  # room for the reader between two steps, even on a loaded machine
+
+    learner = BackgroundLearner({"rl": step},
                                 lambda: board.publish(modules, num_updates=agent.num_updates),
                                 publish_every=1)
     board.publish(modules, num_updates=0)
@@ -75,7 +80,7 @@ def test_the_actor_loads_only_complete_increasing_versions():
     learner.start()
     loaded: list[int] = []
     deadline = time.monotonic() + 30
-    while learner.steps_done < 30 or acting.version < board.latest().version:
+    while acting.version < 30:  # version n: the weights after n steps (published after each)
         if acting.load(board.latest()):
             loaded.append(acting.version)
             got = state_checksum({n: m.state_dict() for n, m in acting.modules.items()})

@@ -13,9 +13,8 @@ from unisteer.adapt.run import RunBase
 from unisteer.rl.journal import read_journal
 
 TINY = dict(task="pick_spoon", base="task", method="unisteer", episodes_per_round=2, warmup_episodes=1,
-            utd_ratio=1,
-            sft_updates_per_chunk=1, burst_updates=5, total_env_steps=5000, target_handling="clamp",
-            inversion_iters=4)
+            utd_ratio=1, sft_updates_per_chunk=1, burst_updates=5, total_env_steps=5000,
+            target_handling="clamp", inversion_iters=4)
 
 
 @pytest.fixture(scope="module")
