@@ -6,8 +6,9 @@ updates per second, and the success after the same robot time as the synchronous
         --out docs/results/async/jitter                                 # the committed repeat
 
 Per seed, on the same frozen base policy, config and budget (``--budget`` control steps of robot
-time; the run's learner settings are the ``cpu`` SAC preset's: UTD 20 SAC steps per 16-step chunk,
-plus 2 SFT steps, and the 1 000-update burst after the warm-up):
+time; :data:`PINNED`: the generalist base warmed up on the 30 pick_spoon demonstrations, the ``cpu``
+SAC preset's UTD of 20 SAC steps per 16-step chunk with the actor stepping once per chunk, 20 SFT
+steps per chunk, the 1 000-update burst after the warm-up; the defaults when it was measured):
 
 * ``async`` (``--learner async``): the actor paced at 30 Hz real time, the learner thread training
   while it acts, the actor never waiting for it (as on a robot). Every control period (the time
@@ -54,6 +55,11 @@ from unisteer.adapt.loop import Adaptation
 from unisteer.adapt.pretrain import pretrain
 from unisteer.adapt.run import CONTROL_HZ
 from unisteer.policies import FlowMatchingPolicy
+
+PINNED = {"base": "generalist", "utd_ratio": 20, "actor_update_every": 20, "sft_updates_per_chunk": 20,
+          "burst_updates": 1000, "sac_preset": "cpu"}
+"""The learner settings measured (the defaults on 2026-12-16), pinned so that a later change of the
+defaults does not change what this benchmark measures."""
 
 TARGET_MS = 1.2 * 1e3 / CONTROL_HZ
 """The issue's target for the p99 control period (1.2 x 33.3 ms)."""
@@ -213,7 +219,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     base_cfg = AdaptConfig(task=args.task, method=args.method, total_env_steps=args.budget,
-                           eval_every_rounds=1000)
+                           eval_every_rounds=1000, **PINNED)
     policy_dir = pretrain(base_cfg.pretrain_spec(), runs_dir=args.runs, progress=False)
     policy = FlowMatchingPolicy.load(policy_dir)
     rows: list[dict[str, Any]] = []
