@@ -32,10 +32,16 @@ import numpy as np
 import torch
 from tqdm.auto import tqdm
 
-from unisteer.adapt.asynchronous import ActingCopy, BackgroundLearner, LockedBuffer, Pacer, WeightBoard
+from unisteer.adapt.asynchronous import (
+    ActingCopy,
+    BackgroundLearner,
+    LockedBuffer,
+    Pacer,
+    WeightBoard,
+    paced_chunk,
+)
 from unisteer.adapt.loop import NO_INVERSION, Adaptation, chunk_update_steps
 from unisteer.adapt.run import CONTROL_HZ, RoundStats
-from unisteer.envs import execute_chunk
 
 
 @dataclass
@@ -166,17 +172,7 @@ class AsyncAdaptation(Adaptation):
 
     def _execute(self, actions: np.ndarray, *, takeover: bool = False):
         """Execute a chunk, each step at its tick of the pacer (if any)."""
-        if self.pacer is None:
-            return execute_chunk(self.env, actions)
-        n, done = len(actions), [0]
-
-        def on_step(_: Any) -> None:
-            done[0] += 1
-            if done[0] < n:
-                self.pacer.wait()
-
-        self.pacer.wait(boundary=True, takeover=takeover)
-        return execute_chunk(self.env, actions, on_step=on_step)
+        return paced_chunk(self.env, actions, self.pacer, takeover=takeover)
 
     def _episode(self, rs: RoundStats, *, pure: bool, bar: tqdm) -> None:
         cfg, st = self.cfg, self.state

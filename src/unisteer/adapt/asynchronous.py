@@ -194,6 +194,24 @@ class Pacer:
                 "max_ms": float(a.max()), "steps": float(len(a))}
 
 
+
+def paced_chunk(env: Any, actions: np.ndarray, pacer: Pacer | None, *, takeover: bool = False) -> Any:
+    """:func:`unisteer.envs.execute_chunk` of ``actions: (n, 7)`` with each step at its tick of
+    ``pacer`` (the first marked as a chunk boundary, ``takeover`` if the human's); unpaced if None."""
+    from unisteer.envs import execute_chunk
+
+    if pacer is None:
+        return execute_chunk(env, actions)
+    n, done = len(actions), [0]
+
+    def on_step(_: Any) -> None:
+        done[0] += 1
+        if done[0] < n:
+            pacer.wait()
+
+    pacer.wait(boundary=True, takeover=takeover)
+    return execute_chunk(env, actions, on_step=on_step)
+
 class BackgroundLearner:
     """The learner thread: jobs first (FIFO), then one update step per credit.
 
