@@ -112,13 +112,15 @@ def _log(out: Path, spec: RunSpec, run_dir: Path, seconds: float, resumed: bool,
 
 
 def ensure_base_policies(plan: Plan, runs_dir: Path, *, progress: bool) -> None:
-    """Pretrain (or find cached) every base policy the plan needs, before any worker starts, so
+    """Pretrain (or find cached) every base policy the plan needs, and record its demonstrations
+    (DAgger and HG-DAgger read them even when the policy is cached), before any worker starts, so
     parallel runs never race to build the same one."""
-    from unisteer.adapt.pretrain import pretrain
+    from unisteer.adapt.pretrain import ensure_demos, pretrain
 
     specs = {r.config.pretrain_spec() for r in plan.runs}
     for spec in sorted(specs, key=lambda s: s.name):
         pretrain(spec, runs_dir=runs_dir, progress=progress)
+        ensure_demos(spec, runs_dir, progress=progress)
 
 
 Todo = list[tuple[RunSpec, Path, bool]]
