@@ -13,6 +13,8 @@ Ray is an optional extra (``pip install -e '.[ray]'``), imported only inside :cl
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 import traceback
 from collections.abc import Callable, Iterator
@@ -77,8 +79,22 @@ class InProcess:
             yield key, run_one(execute, args)
 
 
+def exit_with_parent(parent: int, *, poll_s: float = 1.0) -> None:
+    """Pool-worker initializer: a daemon thread ends this process (exit status 1) within
+    ``poll_s`` seconds of its parent ``parent`` (a pid) going away, so a runner killed by a signal
+    (SIGTERM, SIGKILL: nothing of it runs) leaves no worker writing its run directories."""
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(poll_s)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 class LocalPool:
-    """A pool of ``jobs`` spawned worker processes on this machine."""
+    """A pool of ``jobs`` spawned worker processes on this machine; the workers end with the
+    runner (:func:`exit_with_parent`)."""
 
     in_process = False
 
@@ -88,7 +104,8 @@ class LocalPool:
         self.jobs = jobs
 
     def run(self, execute: Callable[..., float], jobs: list[Job]) -> Iterator[tuple[Any, JobResult]]:
-        with ProcessPoolExecutor(max_workers=self.jobs, mp_context=get_context("spawn")) as pool:
+        with ProcessPoolExecutor(max_workers=self.jobs, mp_context=get_context("spawn"),
+                                 initializer=exit_with_parent, initargs=(os.getpid(),)) as pool:
             futures = {pool.submit(run_one, execute, args): key for key, args in jobs}
             for fut in as_completed(futures):
                 try:
