@@ -32,9 +32,11 @@ from typing import Any
 import numpy as np
 
 SMALL = (
-    "episodes_per_round=3", "warmup_episodes=1", "eval_every_rounds=100", "utd_ratio=4", "burst_updates=200"
+    "episodes_per_round=3", "warmup_episodes=1", "eval_every_rounds=100", "utd_ratio=4", "burst_updates=200",
+    "sft_updates_per_chunk=4", "base=task",
 )
-"""Short rounds and a lighter learner than the defaults (a burst still runs, so a kill can land in it)."""
+"""Short rounds and a lighter learner than the defaults (a burst still runs, so a kill can land in it),
+on the 30-demo task base (20 s to pretrain; resuming does not depend on the base)."""
 
 
 def adapt_command(out: Path, runs: Path, *, budget: int, method: str, seed: int,

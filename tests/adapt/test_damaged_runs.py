@@ -22,7 +22,7 @@ from unisteer.rl.journal import JournalError, scan_journal
 
 CFG = AdaptConfig(method="unisteer", total_env_steps=10_000, seed=4, task="pick_spoon",
                   episodes_per_round=3, warmup_episodes=1, eval_every_rounds=100,
-                  utd_ratio=2, burst_updates=0)
+                  utd_ratio=2, burst_updates=0, sft_updates_per_chunk=2)
 
 
 @pytest.fixture(scope="module")

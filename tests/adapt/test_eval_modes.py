@@ -16,7 +16,7 @@ from unisteer.eval.protocol import evaluate
 
 SMALL = dict(
     task="pick_spoon", episodes_per_round=4, warmup_episodes=2, eval_every_rounds=1,
-    utd_ratio=2, burst_updates=0,
+    utd_ratio=2, burst_updates=0, sft_updates_per_chunk=2,
 )
 """Small rounds and a light learner (the defaults' 20 updates per chunk and the burst are tested in
 test_learner_settings.py), so these tests stay fast."""

@@ -54,7 +54,7 @@ def test_one_corrected_image_episode_then_reload(tmp_path, image_policy_dir, act
         n_demos=SPEC["n_demos"], policy_steps=SPEC["steps"], warmup_episodes=0,
         episodes_per_round=1, pure_human_per_round=1, total_env_steps=10_000,
         sft_max_error=None,  # a 40-step policy reproduces few corrections in bound: supervise all
-        utd_ratio=2, burst_updates=0,  # the cnn learner runs ~2 updates/s on 2 cores
+        utd_ratio=2, burst_updates=0, sft_updates_per_chunk=2,  # the cnn learner: ~2 updates/s
     )
     run = Adaptation(cfg, tmp_path / "run", runs_dir=runs, progress=False)
     try:

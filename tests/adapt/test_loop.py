@@ -15,7 +15,7 @@ from unisteer.rl import DemoBuffer
 
 SMALL = dict(
     task="pick_spoon", episodes_per_round=4, warmup_episodes=2, eval_every_rounds=1,
-    utd_ratio=2, burst_updates=0,
+    utd_ratio=2, burst_updates=0, sft_updates_per_chunk=2,
 )
 """Small rounds and a light learner (the defaults' 20 updates per chunk and the burst are tested in
 test_learner_settings.py), so these tests stay fast."""
@@ -145,9 +145,8 @@ def test_schedule_order(tmp_path, base_policy, schedule, expected):
     cfg = AdaptConfig(
         method="unisteer",
         schedule=schedule,
-        sft_updates_per_chunk=1,
         total_env_steps=10_000,
-        **{**NO_EVAL, "utd_ratio": 1},
+        **{**NO_EVAL, "utd_ratio": 1, "sft_updates_per_chunk": 1},
     )
     run = Adaptation(cfg, tmp_path / schedule, policy=base_policy, progress=False)
     calls: list[list[str]] = []
