@@ -45,7 +45,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from unisteer.envs.demos import IMAGE_KEYS, Episode
+from unisteer.envs.demos import Episode, expert_episode
 from unisteer.envs.layouts import Placement, Region, is_angle
 from unisteer.envs.shift import ShiftSpec
 
@@ -261,25 +261,27 @@ def _style(rng: np.random.Generator) -> dict[str, float]:
     return out
 
 
-def _perturb(env: Any, rng: np.random.Generator, steps: int) -> bool:
-    """Move the hand towards a random pose with a random opening for ``steps`` steps; returns
-    whether the episode is still running."""
+def _perturb(env: Any, rng: np.random.Generator, steps: int) -> dict[str, np.ndarray] | None:
+    """Move the hand towards a random pose with a random opening for ``steps`` steps; returns the
+    last observation, or None if that ended the episode."""
     goal = np.array([rng.uniform(-0.2, 0.2), rng.uniform(-0.2, 0.2), env.table_top + rng.uniform(0.03, 0.25)])
     yaw, openness = rng.uniform(-1.5, 1.5), rng.uniform(0.2, 1.0)
+    obs = None
     for _ in range(steps):
         action = np.array([*(goal + rng.normal(0, 0.005, 3)), 0.0, 0.0, yaw, openness])
-        _, _, terminated, truncated, _ = env.step(action)
+        obs, _, terminated, truncated, _ = env.step(action)
         if terminated or truncated:
-            return False
-    return True
+            return None
+    return obs
 
 
 def rollout_corpus_episode(task: str, rng: np.random.Generator, cfg: CorpusConfig) -> Episode:
     """One corpus episode of ``task`` drawn with ``rng`` (placement, variant, style, perturbation).
 
     The returned episode holds only the expert's steps (states before each action, actions; in
-    image mode also both cameras' frames before each action); ``meta`` records the placement, the
-    variant, the style, the perturbation length and success.
+    image mode also both cameras' frames before each action; :func:`~unisteer.envs.demos.
+    expert_episode`); ``meta`` records the placement, the variant, the style, the perturbation
+    length and success.
     """
     from unisteer.envs.experts import make_expert
     from unisteer.envs.registry import task_class
@@ -291,45 +293,25 @@ def rollout_corpus_episode(task: str, rng: np.random.Generator, cfg: CorpusConfi
     config = dataclasses.replace(cls.default_config(), shift=variant, shift_scale=1.0)
     env = cls(config, obs_mode=cfg.obs_mode, shift=True, image_size=cfg.image_size)
     try:
-        env.reset(seed=int(rng.integers(2**31)), options={"placement": placement})
+        obs, _ = env.reset(seed=int(rng.integers(2**31)), options={"placement": placement})
         n_perturb = 0
         if rng.uniform() < cfg.perturb_prob:
             n_perturb = int(rng.integers(cfg.perturb_steps[0], cfg.perturb_steps[1] + 1))
-            if not _perturb(env, rng, n_perturb):
+            obs = _perturb(env, rng, n_perturb)
+            if obs is None:
                 raise RuntimeError("perturbation ended the episode")
         expert = make_expert(task, seed=int(rng.integers(2**31)), **style)
-        expert.reset(env)
-        states, actions, rewards = [], [], []
-        frames: dict[str, list[np.ndarray]] = {k: [] for k in IMAGE_KEYS} if cfg.obs_mode == "image" else {}
-        terminated = False
-        while True:
-            states.append(env.state_vector())
-            if frames:
-                obs = env.get_obs()
-                for k in frames:
-                    frames[k].append(obs[k])
-            action = expert.act(env)
-            _, reward, terminated, truncated, _ = env.step(action)
-            actions.append(action)
-            rewards.append(reward)
-            if terminated or truncated:
-                break
+        episode = expert_episode(env, expert, obs)
     finally:
         env.close()
-    meta = {
+    episode.meta = {
         "placement": placement,
         "variant": dataclasses.asdict(variant),
         "style": style,
         "perturb_steps": n_perturb,
-        "success": bool(terminated),
+        "success": episode.meta["success"],
     }
-    return Episode(
-        states=np.stack(states).astype(np.float32),
-        actions=np.stack(actions).astype(np.float32),
-        rewards=np.asarray(rewards, np.float32),
-        images={k: np.stack(v) for k, v in frames.items()},
-        meta=meta,
-    )
+    return episode
 
 
 def generate_task_corpus(

@@ -34,7 +34,7 @@ import json
 import os
 import sys
 import zlib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -350,6 +350,19 @@ def record_demos(
 
 def _rollout(env: Any, expert: Any, seed: int) -> Episode:
     obs, _ = env.reset(seed=seed)
+    episode = expert_episode(env, expert, obs)
+    episode.meta = {"seed": seed, "placement": dict(env.placement), "success": episode.meta["success"]}
+    return episode
+
+
+def expert_episode(env: Any, expert: Any, obs: Mapping[str, Any]) -> Episode:
+    """Let ``expert`` (reset here) drive ``env`` from its current state until the episode ends.
+
+    ``obs`` is the environment's current observation; the cameras found in it (:data:`IMAGE_KEYS`,
+    image mode) are recorded too. The episode holds the state vector ``(T, D)`` and the frames
+    ``(T, S, S, 3)`` observed before each action, the actions ``(T, 7)`` and rewards ``(T,)``;
+    ``meta`` is ``{"success": terminated}`` (the task was solved rather than timed out).
+    """
     expert.reset(env)
     states, actions, rewards = [], [], []
     images: dict[str, list[np.ndarray]] = {k: [] for k in IMAGE_KEYS if k in obs}
@@ -363,11 +376,10 @@ def _rollout(env: Any, expert: Any, seed: int) -> Episode:
         rewards.append(reward)
         if terminated or truncated:
             break
-    meta = {"seed": seed, "placement": dict(env.placement), "success": bool(terminated)}
     return Episode(
         states=np.stack(states).astype(np.float32),
         actions=np.stack(actions).astype(np.float32),
         rewards=np.asarray(rewards, np.float32),
         images={k: np.stack(v) for k, v in images.items()},
-        meta=meta,
+        meta={"success": bool(terminated)},
     )
