@@ -21,7 +21,6 @@ import hashlib
 import json
 import os
 import shutil
-import time
 from dataclasses import asdict, dataclass
 from importlib import resources
 from pathlib import Path
@@ -29,8 +28,9 @@ from typing import Any
 
 import numpy as np
 
+from unisteer.adapt.pretrain import ensure_demos, fit_and_save, training_pairs
 from unisteer.errors import UserError
-from unisteer.policies import FlowMatchingPolicy, presets, train_policy
+from unisteer.policies import FlowMatchingPolicy, presets
 
 WARMUP_STEPS = 1000
 """Default fine-tuning steps of the warm-up on a task's demonstrations."""
@@ -261,33 +261,17 @@ def pretrain_generalist(
     images = {cam: np.concatenate([p[3][cam] for p in parts]) for cam in parts[0][3]} or None
     del parts
     policy = FlowMatchingPolicy(generalist_config(spec, dims), seed=spec.seed)
-    result = train_policy(
-        policy,
-        states,
-        chunks,
-        images=images,
-        task_ids=task_ids,
-        steps=spec.steps,
-        seed=spec.seed,
-        log_dir=out,
-        progress=progress,
-    )
-    policy.save(out)
-    meta = {
+    record = {
         "spec": asdict(spec),
         "corpus": str(corpus_dir(runs_dir, spec)),
         "corpus_seconds": {m["task"]: m["seconds"] for m in metas},
         "corpus_pairs": {m["task"]: m["pairs"] for m in metas},
         "corpus_success_rate": {m["task"]: m["success_rate"] for m in metas},
-        "pairs": int(states.shape[0]),
-        "num_params": result.num_params,
-        "initial_loss": result.initial_loss,
-        "final_loss": result.final_loss,
-        "grad_steps": result.num_grad_steps,
-        "seconds": result.seconds,
     }
-    (out / "pretrain.json").write_text(json.dumps(meta, indent=2))
-    return out
+    return fit_and_save(
+        policy, states, chunks, out, record, images=images, task_ids=task_ids, steps=spec.steps,
+        seed=spec.seed, progress=progress,
+    )  # fmt: skip
 
 
 def warm_up(
@@ -307,8 +291,6 @@ def warm_up(
     wall time and the generalist's. ``force`` retrains the generalist (the shipped copy ignored) and
     then the warm-up.
     """
-    from unisteer.adapt.pretrain import ensure_demos, training_pairs
-
     generalist = generalist or base_generalist(spec.base, spec.obs_mode)
     if generalist.obs_mode != spec.obs_mode:
         raise ValueError(
@@ -324,32 +306,15 @@ def warm_up(
     policy = base.bind(spec.task)
     episodes = ensure_demos(spec, runs_dir, progress=progress)
     states, chunks, images = training_pairs(spec, episodes, policy.config.horizon)
-    steps = WARMUP_STEPS if spec.steps is None else spec.steps
-    start = time.perf_counter()
-    result = train_policy(
-        policy,
-        states,
-        chunks,
-        images=images,
-        steps=steps,
-        lr=WARMUP_LR,
-        seed=spec.seed,
-        log_dir=out,
-        progress=progress,
-        fit_normalizers=False,
-    )
-    policy.save(out)
-    meta = {
+    record = {
         "spec": asdict(spec),
         "generalist": str(gdir),
         "generalist_spec": asdict(generalist),
         "generalist_seconds": json.loads((gdir / "pretrain.json").read_text())["seconds"],
         "episodes": len(episodes),
-        "pairs": int(states.shape[0]),
-        "initial_loss": result.initial_loss,
-        "final_loss": result.final_loss,
-        "grad_steps": result.num_grad_steps,
-        "seconds": time.perf_counter() - start,
     }
-    (out / "pretrain.json").write_text(json.dumps(meta, indent=2))
-    return out
+    steps = WARMUP_STEPS if spec.steps is None else spec.steps
+    return fit_and_save(
+        policy, states, chunks, out, record, images=images, steps=steps, lr=WARMUP_LR, seed=spec.seed,
+        progress=progress, fit_normalizers=False,
+    )  # fmt: skip

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -169,22 +170,39 @@ def pretrain(
     horizon = presets.get(spec.preset, state_dim=1).horizon
     states, chunks, images = training_pairs(spec, episodes, horizon)
     policy = FlowMatchingPolicy(spec.policy_config(states.shape[1]), seed=spec.seed)
-    result = train_policy(
-        policy,
-        states,
-        chunks,
-        images=images,
-        steps=spec.steps,
-        seed=spec.seed,
-        log_dir=out,
-        progress=progress,
-    )
-    policy.save(out)
-    meta = {
+    record = {
         "spec": asdict(spec),
         "demos": str(demos_dir(runs_dir, spec.task, spec.demo_style + spec.mode_suffix)),
         "episodes": len(episodes),
+    }
+    return fit_and_save(
+        policy, states, chunks, out, record, images=images, steps=spec.steps, seed=spec.seed,
+        progress=progress,
+    )  # fmt: skip
+
+
+def fit_and_save(
+    policy: FlowMatchingPolicy,
+    states: np.ndarray,
+    chunks: np.ndarray,
+    out: Path,
+    record: dict[str, Any],
+    *,
+    progress: bool = True,
+    **train: Any,
+) -> Path:
+    """Fit ``policy`` to ``states (N, D)`` -> ``chunks (N, H, 7)`` (:func:`~unisteer.policies.
+    train_policy` with ``train``'s keyword arguments, its log in ``out``), save it to ``out`` and
+    write ``out/pretrain.json``: ``record`` (what was trained on), then the fit's ``pairs`` (N),
+    ``num_params``, ``initial_loss`` / ``final_loss``, ``grad_steps`` and ``seconds`` (wall time of
+    the fit). Every base policy (task-only, generalist, warm-up) is saved this way. Returns ``out``.
+    """
+    result = train_policy(policy, states, chunks, log_dir=out, progress=progress, **train)
+    policy.save(out)
+    meta = {
+        **record,
         "pairs": int(states.shape[0]),
+        "num_params": result.num_params,
         "initial_loss": result.initial_loss,
         "final_loss": result.final_loss,
         "grad_steps": result.num_grad_steps,
