@@ -24,7 +24,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -32,6 +31,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
+from machine import machine_info, machine_line  # noqa: E402  (beside this script)
 from unisteer.adapt.ceiling import steering_ceiling  # noqa: E402
 from unisteer.adapt.config import AdaptConfig  # noqa: E402
 from unisteer.adapt.pretrain import pretrain  # noqa: E402
@@ -88,7 +88,7 @@ def to_markdown(data: dict) -> str:
         "",
         f"Command: `{data['command']}`",
         "",
-        f"Machine: {data['machine']}. Wall time {data['seconds'] / 60:.1f} min.",
+        f"Machine: {machine_line(data['machine'])}. Wall time {data['seconds'] / 60:.1f} min.",
         "",
         "Success (%) on the 20-trial protocol under the deployment shift, mean ± sample std over the "
         f"pretraining seeds {sorted({r['seed'] for r in results})} (one 20-trial protocol each). "
@@ -140,8 +140,7 @@ def main() -> None:
     torch.set_num_threads(1)
     data = {
         "command": "python benchmarks/ceiling.py " + " ".join(sys.argv[1:]),
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, "
-        f"torch {torch.__version__}",
+        "machine": machine_info(threads=1),
         "tasks": args.tasks,
         "bounds": args.bounds,
         "results": [],

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import platform
+from collections.abc import Mapping
 from pathlib import Path
 
 
@@ -31,3 +32,11 @@ def machine_info(threads: object) -> dict[str, object]:
         "torch": torch.__version__,
         "threads": threads,
     }
+
+
+def machine_line(machine: Mapping[str, object] | str) -> str:
+    """One line for a results page from a :func:`machine_info` block: ``<cpu>, <n> logical CPUs,
+    torch <version>`` (a string, as older result files recorded the machine, is returned as it is)."""
+    if isinstance(machine, str):
+        return machine
+    return f"{machine['cpu']}, {machine['logical_cpus']} logical CPUs, torch {machine['torch']}"

@@ -28,13 +28,13 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import argparse  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import torch  # noqa: E402
 
+from machine import machine_info, machine_line  # noqa: E402  (beside this script)
 from unisteer.adapt.ceiling import correction_noise, steering_ceiling  # noqa: E402
 from unisteer.adapt.config import AdaptConfig  # noqa: E402
 from unisteer.adapt.evaluation import flow_agent  # noqa: E402
@@ -119,7 +119,7 @@ def to_markdown(data: dict) -> str:
         "",
         f"Command: `{data['command']}`",
         "",
-        f"Machine: {data['machine']}. Measurement wall time {data['seconds'] / 60:.1f} min.",
+        f"Machine: {machine_line(data['machine'])}. Measurement wall time {data['seconds'] / 60:.1f} min.",
         "",
         "Success (%) on the 20-trial protocol under the deployment shift (one protocol per cell). "
         "`z=0`, `N(0,I)`: the frozen base decoded from the zero noise / a seeded draw. `oracle b`: "
@@ -219,8 +219,7 @@ def main() -> None:
         return
     data = {
         "command": "python benchmarks/prior.py " + " ".join(sys.argv[1:]),
-        "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} logical CPUs, "
-        f"torch {torch.__version__}",
+        "machine": machine_info(threads=1),
         "generalist_base": GeneralistSpec().name,
         "generalist_strict_base": GeneralistSpec(strict=True).name,
         "generalist_image_base": base_generalist("generalist", "image").name,
