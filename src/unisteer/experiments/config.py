@@ -16,6 +16,7 @@ steps (:data:`PAPER_MINUTES`, :func:`paper_env_steps`). Our CPU budgets are far 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
@@ -273,46 +274,76 @@ class ExperimentPreset:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
 
-def build_preset(
-    name: str,
-    *,
-    seeds: tuple[int, ...],
-    budgets: dict[str, int],
-    tasks: tuple[str, ...],
-    methods: tuple[str, ...],
-    tables: tuple[int, ...],
-    episodes_per_round: int,
-    warmup_episodes: int,
-    eval_every_rounds: int,
-    table3_max_samples: int,
-    expected_minutes: float,
-    common: dict[str, Any] | None = None,
-) -> ExperimentPreset:
-    """What every preset shares: the settings common to all methods (noise bound, SAC preset, one
-    pure-human trajectory per round; the learner's settings are the SAC preset's and AdaptConfig's
-    defaults, chosen by benchmarks/settings.py), Tables 2 and 4 restricted to the preset's tasks,
-    and Table 3's solvers."""
-    t2, t4 = table2_default(), table4_default()
-    t2.tasks = t4.tasks = tuple(t for t in t2.tasks if t in tasks) or tuple(tasks[:1])
-    return ExperimentPreset(
-        name=name,
-        seeds=seeds,
-        budget_env_steps=budgets,
-        common={
-            "episodes_per_round": episodes_per_round,
-            "warmup_episodes": warmup_episodes,
-            "eval_every_rounds": eval_every_rounds,
-            "noise_bound": 2.0,
-            "sac_preset": "cpu",
-            "pure_human_per_round": 1,
-            **(common or {}),
-        },
-        table1=Table1Config(tasks=tasks, methods=methods),
-        table2=t2,
-        table3=Table3Config(
-            fixed_point_iters=(4, 8, 16, 32), anderson_iters=(4, 8), max_samples=table3_max_samples
-        ),
-        table4=t4,
-        tables=tables,
-        expected_minutes=expected_minutes,
-    )
+ALL_TABLES = (1, 2, 3, 4)
+"""Every table of the reproduction (the default of a preset's ``tables``)."""
+
+
+@dataclass(frozen=True)
+class PresetRecipe:
+    """What one experiment preset fixes that another does not; :meth:`build` adds what every
+    preset shares. The presets (``experiments/presets/<name>.py``) are one recipe each plus a
+    budget rule, so their differences are these fields and nothing else.
+
+    Attributes:
+        name: the preset's name.
+        tasks: the default Table 1 tasks (Tables 2 and 4 keep their tasks that are among them).
+        methods: the default Table 1 methods.
+        episodes_per_round: the default ``AdaptConfig.episodes_per_round`` of every run.
+        warmup_episodes: ``AdaptConfig.warmup_episodes`` of every run.
+        eval_every_rounds: ``AdaptConfig.eval_every_rounds`` of every run.
+        table3_max_samples: ``Table3Config.max_samples``.
+        expected_minutes: the preset's wall time on 2 cores (docs/experiments.md), in minutes.
+    """
+
+    name: str
+    tasks: tuple[str, ...]
+    methods: tuple[str, ...]
+    episodes_per_round: int
+    warmup_episodes: int
+    eval_every_rounds: int
+    table3_max_samples: int
+    expected_minutes: float
+
+    def build(
+        self,
+        budgets: Callable[[tuple[str, ...]], dict[str, int]],
+        *,
+        seeds: tuple[int, ...] = (0, 1, 2),
+        tasks: tuple[str, ...] | None = None,
+        methods: tuple[str, ...] | None = None,
+        episodes_per_round: int | None = None,
+        tables: tuple[int, ...] = ALL_TABLES,
+        common: dict[str, Any] | None = None,
+    ) -> ExperimentPreset:
+        """The preset for these parameters (None: the recipe's default); ``budgets(tasks)`` gives
+        the env steps per task. What every preset shares: the settings common to all methods
+        (noise bound, SAC preset, one pure-human trajectory per round; the learner's settings are
+        the SAC preset's and AdaptConfig's defaults, chosen by benchmarks/settings.py), Tables 2
+        and 4 restricted to the preset's tasks, and Table 3's solvers; ``common`` overrides the
+        shared settings."""
+        tasks = self.tasks if tasks is None else tasks
+        rounds = self.episodes_per_round if episodes_per_round is None else episodes_per_round
+        t2, t4 = table2_default(), table4_default()
+        t2.tasks = t4.tasks = tuple(t for t in t2.tasks if t in tasks) or tuple(tasks[:1])
+        return ExperimentPreset(
+            name=self.name,
+            seeds=seeds,
+            budget_env_steps=budgets(tasks),
+            common={
+                "episodes_per_round": rounds,
+                "warmup_episodes": self.warmup_episodes,
+                "eval_every_rounds": self.eval_every_rounds,
+                "noise_bound": 2.0,
+                "sac_preset": "cpu",
+                "pure_human_per_round": 1,
+                **(common or {}),
+            },
+            table1=Table1Config(tasks=tasks, methods=self.methods if methods is None else methods),
+            table2=t2,
+            table3=Table3Config(
+                fixed_point_iters=(4, 8, 16, 32), anderson_iters=(4, 8), max_samples=self.table3_max_samples
+            ),
+            table4=t4,
+            tables=tables,
+            expected_minutes=self.expected_minutes,
+        )

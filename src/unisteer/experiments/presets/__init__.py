@@ -1,8 +1,10 @@
 """Named experiment presets, one small file each: ``quick`` (a reduced end-to-end check, under
-30 minutes on 2 cores) and ``full`` (the reproduction, about 2 hours on 2 cores, resumable).
+30 minutes on 2 cores) and ``full`` (the reproduction, about 4 hours on 2 cores, resumable).
 
+Each file is a :class:`~unisteer.experiments.config.PresetRecipe` (what that preset fixes that the
+other does not) and its budget rule; :meth:`PresetRecipe.build` holds what every preset shares.
 ``get_preset(name, **params)`` calls the preset's ``make(**params)``; the parameters (seeds,
-budgets, tasks...) are the preset function's keyword arguments, not code constants.
+budgets, tasks...) are keyword arguments of ``make`` and ``PresetRecipe.build``, not code constants.
 """
 
 from __future__ import annotations

@@ -14,39 +14,32 @@ from __future__ import annotations
 
 from typing import Any
 
-from unisteer.experiments.config import PAPER_MINUTES, ExperimentPreset, build_preset
+from unisteer.experiments.config import PAPER_MINUTES, ExperimentPreset, PresetRecipe
 
 TASKS = ("pick_spoon", "stack_blocks", "insert_square", "fold_towel")
 
+RECIPE = PresetRecipe(
+    name="full",
+    tasks=TASKS,
+    methods=("unisteer", "dsrl", "dagger", "hg_dagger"),
+    episodes_per_round=8,
+    warmup_episodes=4,
+    eval_every_rounds=1,
+    table3_max_samples=2000,
+    expected_minutes=240.0,
+)
+"""How ``full`` differs from ``quick`` (the rest is :meth:`PresetRecipe.build`'s)."""
 
-def make(
-    *,
-    seeds: tuple[int, ...] = (0, 1, 2),
-    budget_scale: float = 0.1,
-    budget: int | None = None,
-    tasks: tuple[str, ...] = TASKS,
-    methods: tuple[str, ...] = ("unisteer", "dsrl", "dagger", "hg_dagger"),
-    episodes_per_round: int = 8,
-    tables: tuple[int, ...] = (1, 2, 3, 4),
-    common: dict[str, Any] | None = None,
-) -> ExperimentPreset:
+
+def make(*, budget_scale: float = 0.1, budget: int | None = None, **params: Any) -> ExperimentPreset:
     """The full preset. Budget per task: ``budget`` env steps if given, else the paper's
-    ``minutes * 60 * 30 * budget_scale`` rounded to 100 steps."""
-    if budget is not None:
-        budgets = dict.fromkeys(tasks, int(budget))
-    else:
-        budgets = {t: int(round(PAPER_MINUTES[t] * 60 * 30 * budget_scale, -2)) for t in tasks}
-    return build_preset(
-        "full",
-        seeds=seeds,
-        budgets=budgets,
-        tasks=tasks,
-        methods=methods,
-        tables=tables,
-        episodes_per_round=episodes_per_round,
-        warmup_episodes=4,
-        eval_every_rounds=1,
-        table3_max_samples=2000,
-        expected_minutes=240.0,
-        common=common,
-    )
+    ``minutes * 60 * 30 * budget_scale`` rounded to 100 steps. ``params``: ``seeds``, ``tasks``,
+    ``methods``, ``episodes_per_round``, ``tables``, ``common`` (:meth:`PresetRecipe.build`;
+    defaults from :data:`RECIPE`)."""
+
+    def budgets(tasks: tuple[str, ...]) -> dict[str, int]:
+        if budget is not None:
+            return dict.fromkeys(tasks, int(budget))
+        return {t: int(round(PAPER_MINUTES[t] * 60 * 30 * budget_scale, -2)) for t in tasks}
+
+    return RECIPE.build(budgets, **params)

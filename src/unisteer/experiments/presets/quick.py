@@ -12,31 +12,23 @@ from __future__ import annotations
 
 from typing import Any
 
-from unisteer.experiments.config import ExperimentPreset, build_preset
+from unisteer.experiments.config import ExperimentPreset, PresetRecipe
+
+RECIPE = PresetRecipe(
+    name="quick",
+    tasks=("pick_spoon", "insert_square"),
+    methods=("unisteer", "dsrl", "dagger"),
+    episodes_per_round=4,
+    warmup_episodes=2,
+    eval_every_rounds=2,
+    table3_max_samples=400,
+    expected_minutes=11.0,
+)
+"""How ``quick`` differs from ``full`` (the rest is :meth:`PresetRecipe.build`'s)."""
 
 
-def make(
-    *,
-    seeds: tuple[int, ...] = (0, 1, 2),
-    budget: int = 600,
-    tasks: tuple[str, ...] = ("pick_spoon", "insert_square"),
-    methods: tuple[str, ...] = ("unisteer", "dsrl", "dagger"),
-    episodes_per_round: int = 4,
-    tables: tuple[int, ...] = (1, 2, 3, 4),
-    common: dict[str, Any] | None = None,
-) -> ExperimentPreset:
-    """The quick preset; ``budget`` is env steps per task (the same for every task and method)."""
-    return build_preset(
-        "quick",
-        seeds=seeds,
-        budgets=dict.fromkeys(tasks, int(budget)),
-        tasks=tasks,
-        methods=methods,
-        tables=tables,
-        episodes_per_round=episodes_per_round,
-        warmup_episodes=2,
-        eval_every_rounds=2,
-        table3_max_samples=400,
-        expected_minutes=11.0,
-        common=common,
-    )
+def make(*, budget: int = 600, **params: Any) -> ExperimentPreset:
+    """The quick preset; ``budget`` is env steps per task (the same for every task and method).
+    ``params``: ``seeds``, ``tasks``, ``methods``, ``episodes_per_round``, ``tables``, ``common``
+    (:meth:`PresetRecipe.build`; defaults from :data:`RECIPE`)."""
+    return RECIPE.build(lambda tasks: dict.fromkeys(tasks, int(budget)), **params)
