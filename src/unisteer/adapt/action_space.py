@@ -94,9 +94,10 @@ class ActionSpaceRun(RunBase):
     def _persisted_rows(self) -> int:
         return len(self.episodes)
 
-    def _set_aside(self, keep_rows: int) -> ReplayCheck:
+    def _set_aside(self, keep_rows: int, *, replay: bool = True) -> ReplayCheck:
         """Segments after the checkpoint's ``keep_rows`` go to ``dagger_data.aside-<i>.npz`` (all of
-        them, in the same layout); the data file keeps the first ``keep_rows``."""
+        them, in the same layout); the data file keeps the first ``keep_rows`` (with ``replay=False``,
+        a person's segments: it keeps them all)."""
         path = self.run_dir / self.data_file
         if not path.exists():
             if keep_rows:
@@ -109,6 +110,8 @@ class ActionSpaceRun(RunBase):
             raise RunDirError(f"{path} holds {len(segments)} segments but the checkpoint counted {keep_rows}")
         if len(segments) == keep_rows:
             return ReplayCheck([])
+        if not replay:
+            return ReplayCheck([], kept=len(segments) - keep_rows)
         i = 1
         while (aside := path.with_name(f"{path.stem}.aside-{i}.npz")).exists():
             i += 1

@@ -45,34 +45,57 @@ def _parse_value(text: str):
         return text
 
 
-def parse_sets(items: list[str] | None, *, groups: bool = True) -> dict[str, Any]:
-    """The one ``--set KEY=VALUE`` parser (``adapt``, ``demo``, ``experiment paper``).
+def parse_sets(
+    items: list[str] | None,
+    *,
+    groups: bool = True,
+    known: dict[str, Any] | None = None,
+    flag: str = "--set",
+    what: str = "AdaptConfig fields",
+) -> dict[str, Any]:
+    """The one ``--set KEY=VALUE`` parser (``adapt``, ``demo``, ``experiment paper``; ``adapt
+    --human-set`` with ``known`` = the device's fields).
 
     Values are JSON (``none`` is ``None``; anything that is not JSON is a string). Returns the
     overrides as a nested dict (``human.p_takeover=0.5`` -> ``{"human": {"p_takeover": 0.5}}``);
-    every key must be an :class:`AdaptConfig` field (or a field of one of its groups, unless
-    ``groups=False``). Raises :class:`UserError` naming the item otherwise.
+    every key must be a key of ``known`` (default: the :class:`AdaptConfig` fields), or of one of its
+    dict-valued groups unless ``groups=False``. Raises :class:`UserError` naming ``flag`` and the item
+    otherwise.
     """
-    from unisteer.adapt.config import AdaptConfig
+    if known is None:
+        from unisteer.adapt.config import AdaptConfig
 
-    defaults = AdaptConfig().to_dict()
+        known = AdaptConfig().to_dict()
+    defaults = known
     out: dict[str, Any] = {}
     for item in items or []:
         key, sep, value = item.partition("=")
         if not sep:
-            raise UserError(f"--set expects key=value, got {item!r}")
+            raise UserError(f"{flag} expects key=value, got {item!r}")
         *parents, leaf = key.split(".")
         if parents and not groups:
-            raise UserError(f"--set: {key!r}: a group field cannot be set here, only top-level fields")
-        known, target = defaults, out
+            raise UserError(f"{flag}: {key!r}: a group field cannot be set here, only top-level fields")
+        level, target = defaults, out
         for name in parents:
-            if not isinstance(known.get(name), dict):
-                raise UserError(f"--set: unknown group {name!r} in {key!r}")
-            known, target = known[name], target.setdefault(name, {})
-        if leaf not in known:
-            raise UserError(f"--set: unknown field {key!r}; AdaptConfig fields: {sorted(defaults)}")
+            if not isinstance(level.get(name), dict):
+                raise UserError(f"{flag}: unknown group {name!r} in {key!r}")
+            level, target = level[name], target.setdefault(name, {})
+        if leaf not in level:
+            raise UserError(f"{flag}: unknown field {key!r}; {what}: {sorted(defaults)}")
         target[leaf] = _parse_value(value)
     return out
+
+
+def device_fields(name: str) -> dict[str, Any]:
+    """The options ``--human-set`` takes for the takeover device ``name``: its config's fields and
+    ``teleop.<TeleopConfig field>`` (values: their defaults). ``UserError`` on an unknown device."""
+    from dataclasses import asdict
+
+    from unisteer.human.devices import DEVICES, TeleopConfig
+
+    if name not in DEVICES:
+        raise UserError(f"unknown takeover device {name!r}; registered: {sorted(DEVICES)}")
+    return {**asdict(DEVICES[name][1]()), "teleop": asdict(TeleopConfig())}
 
 
 def _merge(data: dict[str, Any], overrides: dict[str, Any]) -> None:
@@ -93,6 +116,14 @@ def build_config(args: argparse.Namespace):
     if getattr(args, "learner", None) is not None:
         data["learner"] = args.learner
     _merge(data, parse_sets(args.set))
+    human = getattr(args, "human", None)
+    if human not in (None, "simulated"):
+        data["takeover_device"] = human
+        data["takeover_options"] = parse_sets(
+            args.human_set, known=device_fields(human), flag="--human-set", what=f"{human} options"
+        )
+    elif getattr(args, "human_set", None):
+        raise UserError("--human-set configures a takeover device: it needs --human NAME")
     try:
         cfg = AdaptConfig.from_dict(data)
     except (ValueError, TypeError) as err:
@@ -113,7 +144,12 @@ def run_adapt(args: argparse.Namespace) -> int:
     mode = "" if cfg.obs_mode == "state" else f"-{cfg.obs_mode}"
     robot = getattr(args, "robot", None)
     mode += f"-{robot}" if robot else ""
+    mode += f"-{cfg.takeover_device}" if cfg.takeover_device else ""
     out = args.out or Path(args.runs) / "adapt" / f"{cfg.task}-{cfg.method}{mode}-seed{cfg.seed}"
+    if cfg.takeover_device:  # a missing device fails here, before anything is created or pretrained
+        probe = cfg.takeover_source(horizon=1).device
+        probe.open()
+        probe.close()
     try:
         run = make_run(
             cfg,
@@ -214,6 +250,7 @@ def run_ceiling(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     from unisteer.adapt.config import METHODS, AdaptConfig
+    from unisteer.human.devices import DEVICES
     from unisteer.policies.presets import PRESETS as POLICY_PRESETS
     from unisteer.robots.sim import ROBOTS
 
@@ -267,7 +304,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     a.add_argument(
         "--out", type=Path, default=None,
-        help="run directory (default runs/adapt/<task>-<method>[-image][-<robot>]-seed<seed>)",
+        help="run directory (default runs/adapt/<task>-<method>[-image][-<robot>][-<device>]-seed<seed>)",
     )
     a.add_argument(
         "--learner", choices=("sync", "async"), default=None,
@@ -278,6 +315,16 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--robot", choices=sorted(ROBOTS), default=None,
         help="drive the task through the robot protocol and its safety layer (sim-piper: the simulator "
         "with the Piper's limits; docs/real_robot.md); default: the simulator directly",
+    )
+    a.add_argument(
+        "--human", choices=["simulated", *sorted(DEVICES)], default="simulated",
+        help="who takes over: the simulated human (default) or a person on a takeover device "
+        "(docs/devices.md); a person's corrections are kept on resume, not replayed",
+    )
+    a.add_argument(
+        "--human-set", action="append", metavar="KEY=VALUE",
+        help="a takeover-device option (JSON value): a field of its config, or teleop.<field> for the "
+        "speeds and the operator frame, e.g. --human-set channel=can1 --human-set teleop.max_lin_speed=0.1",
     )
     a.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     a.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events")

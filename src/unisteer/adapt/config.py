@@ -176,6 +176,14 @@ class AdaptConfig:
     """Pure human trajectories (takeover from the first chunk) at the start of each round."""
     human: SimulatedHumanConfig = field(default_factory=SimulatedHumanConfig)
     """The simulated human's takeover rule and imperfections (``unisteer`` only)."""
+    takeover_device: str = ""
+    """Who takes over: ``""`` the simulated human (``human``); a name of
+    ``unisteer.human.devices.DEVICES`` (``leader_arm``, ``spacemouse``, ``gamepad``, ``keyboard``,
+    ``pygame_keyboard``): a person on that device (docs/devices.md). A person cannot replay a round:
+    on resume their corrections given after the last checkpoint are kept, not regenerated."""
+    takeover_options: dict[str, Any] = field(default_factory=dict)
+    """The device config's fields (``LeaderArmConfig``, ...) and, under ``"teleop"``, those of
+    ``TeleopConfig`` (speeds, deadzone, operator frame); used with ``takeover_device`` only."""
     # --- DAgger (the action-space human-in-the-loop baseline) --------------------------------
     dagger_steps_per_round: int = 400
     """Flow-matching gradient steps on the aggregated dataset after each round."""
@@ -259,6 +267,33 @@ class AdaptConfig:
             raise ValueError(f"target_clip must be in (0, 1], got {self.target_clip}")
         if self.pure_human_per_round > self.episodes_per_round:
             raise ValueError("pure_human_per_round cannot exceed episodes_per_round")
+        self._check_takeover()
+
+    def _check_takeover(self) -> None:
+        """``ValueError`` unless ``takeover_device``/``takeover_options`` name a device the method
+        can use (built once, not opened: the device's own checks run; no hardware is needed)."""
+        if not self.takeover_device:
+            if self.takeover_options:
+                raise ValueError("takeover_options need a takeover_device")
+            return
+        if not self.uses_human:
+            raise ValueError(f"method {self.method!r} uses no human: takeover_device must be empty")
+        from unisteer.errors import UserError
+
+        try:
+            self.takeover_source(horizon=1)
+        except UserError as err:
+            raise ValueError(str(err)) from None
+
+    def takeover_source(self, horizon: int):
+        """The person on ``takeover_device`` as an intervention source returning ``(horizon, 7)``
+        chunks (:class:`~unisteer.human.devices.TeleopHuman`; the device opens at the first
+        episode). ``UserError`` on an unknown device or option."""
+        from unisteer.human.devices import make_source
+
+        options = dict(self.takeover_options)
+        teleop = options.pop("teleop", None)
+        return make_source(self.takeover_device, horizon=horizon, teleop=teleop, **options)
 
     def pretrain_spec(self):
         """The :class:`~unisteer.adapt.pretrain.PretrainSpec` of this run's base policy."""

@@ -31,7 +31,7 @@ from unisteer.adapt.steered import SteeredAgent
 from unisteer.adapt.supervision import direct_update, sft_update
 from unisteer.envs import execute_chunk
 from unisteer.rl import DemoBuffer, ReplayBuffer, reduce_ensemble, sample_mixed
-from unisteer.rl.journal import rewind_journal
+from unisteer.rl.journal import JournalError, rewind_journal, scan_journal
 
 NO_INVERSION = -1.0
 
@@ -89,10 +89,17 @@ class Adaptation(RunBase):
     def _persisted_rows(self) -> int:
         return self.demo_buffer.num_added
 
-    def _set_aside(self, keep_rows: int) -> ReplayCheck:
+    def _set_aside(self, keep_rows: int, *, replay: bool = True) -> ReplayCheck:
         path = self.run_dir / "demo_buffer.journal"
         if not path.exists():
             return ReplayCheck([])
+        if not replay:  # a person's corrections: keep every complete row
+            rows = scan_journal(path).rows
+            if rows < keep_rows:
+                raise JournalError(f"{path} holds {rows} rows but the checkpoint counted {keep_rows}")
+            rw = rewind_journal(path, rows)  # moves a torn tail aside only
+            return ReplayCheck([], None, rw.torn.name if rw.torn else None, rw.torn_bytes,
+                               kept=rows - keep_rows)
         rw = rewind_journal(path, keep_rows)
         return ReplayCheck(
             rw.records, rw.aside.name if rw.aside else None, rw.torn.name if rw.torn else None, rw.torn_bytes

@@ -102,6 +102,7 @@ class ReplayCheck:
     torn_bytes: int = 0
     matched: int = 0
     mismatched: int = 0
+    kept: int = 0  # rows written after the checkpoint and kept (a person's: not replayable)
 
     def check(self, record: dict[str, Any]) -> None:
         """Compare the next persisted record with the next set-aside one (past them: nothing)."""
@@ -119,7 +120,7 @@ class ReplayCheck:
     def record(self) -> dict[str, Any]:
         return {"set_aside": len(self.expected), "side_file": self.side_file, "torn_file": self.torn_file,
                 "torn_bytes": self.torn_bytes, "replay_matched": self.matched,
-                "replay_mismatched": self.mismatched, "unreplayed": self.unreplayed}
+                "replay_mismatched": self.mismatched, "unreplayed": self.unreplayed, "kept": self.kept}
 
 
 @dataclass
@@ -252,9 +253,7 @@ class RunBase:
         self.fingerprint = policy_fingerprint(policy)
         self.task_cls = task_class(cfg.task)
         self.env = make(cfg.task, obs_mode=cfg.obs_mode, shift=cfg.shift, image_size=self.image_size)
-        self.human = (
-            SimulatedHuman(cfg.task, cfg.human, horizon=self.steered.horizon) if cfg.uses_human else None
-        )
+        self.human = self._make_human()
         self.robot = robot
         if robot is not None:  # the same task through the robot protocol and its safety layer
             from unisteer.robots.sim import attach_robot
@@ -279,6 +278,22 @@ class RunBase:
         if resume and self._resume_event is not None:
             self.logger.log("resume", self._resume_event)
 
+    def _make_human(self) -> Any | None:
+        """The run's intervention source: None without a human (DSRL), a person on
+        ``cfg.takeover_device``, else the simulated human of ``cfg.human``."""
+        if not self.cfg.uses_human:
+            return None
+        if self.cfg.takeover_device:
+            return self.cfg.takeover_source(self.steered.horizon)
+        return SimulatedHuman(self.cfg.task, self.cfg.human, horizon=self.steered.horizon)
+
+    @property
+    def human_replays(self) -> bool:
+        """Whether the human regenerates a replayed round exactly (the simulated human, from its
+        checkpointed state) or not (a person): then the corrections given after the checkpoint are
+        kept on resume instead of being set aside and regenerated."""
+        return self.human is None or bool(getattr(self.human, "replayable", True))
+
     # ------------------------------------------------------------------ method hooks
     def _build(self, *, resume: bool) -> None:
         raise NotImplementedError
@@ -302,10 +317,12 @@ class RunBase:
         """Rows of correction data persisted outside the checkpoint (0 if none)."""
         return 0
 
-    def _set_aside(self, keep_rows: int) -> ReplayCheck:
+    def _set_aside(self, keep_rows: int, *, replay: bool = True) -> ReplayCheck:
         """Keep the first ``keep_rows`` rows of the persisted correction data, move the rest (written
         after the checkpoint, by the round that is now replayed) to a side file, and return them as
-        the records the replay is expected to regenerate. Called on resume before ``_build``."""
+        the records the replay is expected to regenerate. With ``replay=False`` (a person: the
+        replayed round cannot regenerate them) every complete row is kept and counted in
+        ``ReplayCheck.kept``; only a torn tail goes aside. Called on resume before ``_build``."""
         return ReplayCheck([])
 
     def _watch_replay(self, check: ReplayCheck) -> None:
@@ -432,19 +449,20 @@ class RunBase:
         state = LoopState(**ck["state"]) if ck else LoopState()
         metrics_aside, metrics_torn, metrics_torn_bytes = set_aside_metrics(
             self.run_dir / "metrics.jsonl", state.metrics_offset)
-        check = self._set_aside(state.demo_rows)
+        check = self._set_aside(state.demo_rows, replay=self.human_replays)
         self._resume_event = None
-        if ck or metrics_aside or metrics_torn or check.expected or check.torn_bytes:
+        if ck or metrics_aside or metrics_torn or check.expected or check.torn_bytes or check.kept:
             event = {"event": "resume", "round": state.round, "env_steps": state.env_steps,
                      **check.record(), "metrics_aside": metrics_aside, "metrics_torn_file": metrics_torn,
                      "metrics_torn_bytes": metrics_torn_bytes}
             with (self.run_dir / "resume.jsonl").open("a") as f:
                 f.write(json.dumps(event) + "\n")
-        if metrics_aside or metrics_torn or check.expected or check.torn_bytes:
+        if metrics_aside or metrics_torn or check.expected or check.torn_bytes or check.kept:
             # what was moved aside, counted in metrics.jsonl too (kind "resume"; a straight run, or
             # a resume from a checkpoint with nothing written after it, has none)
             self._resume_event = {"round": state.round, "env_steps": state.env_steps,
                                   "resume/set_aside_records": len(check.expected),
+                                  "resume/kept_rows": check.kept,
                                   "resume/torn_bytes": check.torn_bytes,
                                   "resume/torn_records": int(check.torn_bytes > 0),
                                   "resume/metrics_set_aside": int(metrics_aside is not None),
@@ -454,6 +472,9 @@ class RunBase:
         if check.expected:
             parts.append(f"{len(check.expected)} correction records written since the last checkpoint "
                          f"moved to {check.side_file}, to be regenerated by the replayed round")
+        if check.kept:
+            parts.append(f"{check.kept} correction rows given since the last checkpoint kept (a person "
+                         f"cannot replay the round; its robot time is not counted again)")
         if check.torn_bytes:
             parts.append(f"a torn final record ({check.torn_bytes} bytes) moved to {check.torn_file}")
         if metrics_torn:

@@ -24,7 +24,15 @@ class Decision:
 
 
 class InterventionSource(Protocol):
-    """A human (simulated or real) who may take over at chunk boundaries."""
+    """A human (simulated or real) who may take over at chunk boundaries.
+
+    ``replayable``: True if, restored from ``state_dict``, the source makes the same decisions again
+    (the simulated human), so a run resumed after a kill replays the interrupted round and checks
+    the corrections match; False for a person, whose corrections after the checkpoint are kept.
+    A source without the attribute counts as replayable.
+    """
+
+    replayable: bool
 
     def begin_round(self, round_index: int) -> None:
         """A new adaptation round starts (per-round budgets reset here)."""

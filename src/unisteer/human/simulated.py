@@ -113,6 +113,8 @@ class SimulatedHuman:
         horizon: length ``H`` of the chunks it returns.
     """
 
+    replayable = True  # restored from state_dict, it decides the same again (resume replays a round)
+
     def __init__(self, task: str, config: SimulatedHumanConfig | None = None, *, horizon: int = 16) -> None:
         from unisteer.envs.experts import make_expert
 

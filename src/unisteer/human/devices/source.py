@@ -46,6 +46,8 @@ class TeleopHuman:
         horizon: length ``H`` of the chunks it returns.
     """
 
+    replayable = False  # a person does not repeat a round: their corrections are kept on resume
+
     def __init__(self, device: InputDevice, config: TeleopConfig | None = None, *, horizon: int = 16) -> None:
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
