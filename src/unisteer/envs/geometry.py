@@ -39,9 +39,10 @@ def rotvec_from_quat(quat: np.ndarray) -> np.ndarray:
 
 
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a * b`` of two quaternions ``(4,)``."""
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
+    """Hamilton product ``a * b`` of quaternions ``(4,)``, or of rows ``(n, 4)`` (a ``(4,)``
+    operand broadcast against them): ``(4,)`` or ``(n, 4)``."""
+    w1, x1, y1, z1 = np.asarray(a).T
+    w2, x2, y2, z2 = np.asarray(b).T
     return np.array(
         [
             w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
@@ -49,7 +50,7 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
             w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
         ]
-    )
+    ).T
 
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
@@ -93,17 +94,7 @@ def slerp_steps(q0: np.ndarray, q1: np.ndarray, max_angle: float, n: int) -> np.
     axis = delta / angle
     half = step * np.arange(1, n + 1) / n / 2
     rot = np.concatenate([np.cos(half)[:, None], np.sin(half)[:, None] * axis], axis=1)  # (n, 4)
-    w1, x1, y1, z1 = rot.T
-    w2, x2, y2, z2 = q0
-    return np.stack(
-        [
-            w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
-            w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-            w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
-            w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-        ],
-        axis=1,
-    )
+    return np.ascontiguousarray(quat_mul(rot, q0))
 
 
 def wrap_angle(angle: float) -> float:
