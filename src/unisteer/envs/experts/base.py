@@ -111,6 +111,14 @@ class PickPlaceExpert:
         """TCP position (3,) m and gripper yaw (rad) that grasp ``held_body``."""
         raise NotImplementedError
 
+    def top_grasp(self, env: GripperTaskEnv, clearance: float) -> tuple[np.ndarray, float]:
+        """A grasp from above at ``held_body``'s origin: the TCP position (3,) m, no lower than
+        ``clearance`` m above the table top, and the body's heading (rad, :func:`yaw_of_quat`)."""
+        bid = env.model.body(self.held_body).id
+        pos = env.data.xpos[bid].copy()
+        pos[2] = max(pos[2], env.table_top + clearance)
+        return pos, yaw_of_quat(env.data.xquat[bid])
+
     def carry(self, env: GripperTaskEnv) -> Goal:
         """The goal while ``held_body`` is grasped."""
         raise NotImplementedError

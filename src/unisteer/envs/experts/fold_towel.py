@@ -6,7 +6,6 @@ import numpy as np
 
 from unisteer.envs.base import GripperTaskEnv
 from unisteer.envs.experts.base import Goal, PickPlaceExpert
-from unisteer.envs.geometry import yaw_of_quat
 
 FOLD_LIFT = 0.08  # how high the hem travels above the far edge (m)
 
@@ -16,10 +15,8 @@ class FoldTowelExpert(PickPlaceExpert):
     held_body = "rod"
 
     def grasp_pose(self, env: GripperTaskEnv) -> tuple[np.ndarray, float]:
-        bid = env.model.body("rod").id
-        pos = env.data.xpos[bid].copy()
-        pos[2] = max(pos[2], env.table_top + 0.011)
-        return pos, yaw_of_quat(env.data.xquat[bid]) + np.pi / 2
+        pos, heading = self.top_grasp(env, 0.011)
+        return pos, heading + np.pi / 2
 
     def carry(self, env: GripperTaskEnv) -> Goal:
         rod = env.data.xpos[env.model.body("rod").id].copy()

@@ -6,7 +6,6 @@ import numpy as np
 
 from unisteer.envs.base import GripperTaskEnv
 from unisteer.envs.experts.base import CLOSED, Goal, PickPlaceExpert
-from unisteer.envs.geometry import yaw_of_quat
 
 FINGERTIP_CLEARANCE = 0.011  # TCP height above the table that keeps the fingertips off it (m)
 
@@ -16,10 +15,8 @@ class PickSpoonExpert(PickPlaceExpert):
     held_body = "spoon"
 
     def grasp_pose(self, env: GripperTaskEnv) -> tuple[np.ndarray, float]:
-        bid = env.model.body("spoon").id
-        pos = env.data.xpos[bid].copy()
-        pos[2] = max(pos[2], env.table_top + FINGERTIP_CLEARANCE)
-        return pos, yaw_of_quat(env.data.xquat[bid]) + np.pi / 2
+        pos, heading = self.top_grasp(env, FINGERTIP_CLEARANCE)
+        return pos, heading + np.pi / 2
 
     def carry(self, env: GripperTaskEnv) -> Goal:
         ee = env.ee_pos

@@ -6,7 +6,6 @@ import numpy as np
 
 from unisteer.envs.base import GripperTaskEnv
 from unisteer.envs.experts.base import Goal, PickPlaceExpert
-from unisteer.envs.geometry import yaw_of_quat
 
 
 class StackBlocksExpert(PickPlaceExpert):
@@ -15,10 +14,7 @@ class StackBlocksExpert(PickPlaceExpert):
     grasp_yaw_period = float(np.pi / 2)  # a cube can be grasped across either pair of faces
 
     def grasp_pose(self, env: GripperTaskEnv) -> tuple[np.ndarray, float]:
-        bid = env.model.body("block_a").id
-        pos = env.data.xpos[bid].copy()
-        pos[2] = max(pos[2], env.table_top + 0.012)
-        return pos, yaw_of_quat(env.data.xquat[bid])
+        return self.top_grasp(env, 0.012)
 
     def carry(self, env: GripperTaskEnv) -> Goal:
         a = env.data.xpos[env.model.body("block_a").id].copy()
