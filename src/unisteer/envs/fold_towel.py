@@ -17,7 +17,7 @@ import numpy as np
 from unisteer.envs.base import GripperTaskEnv, TaskConfig
 from unisteer.envs.geometry import quat_from_yaw, quat_to_mat, rot6d_from_quat
 from unisteer.envs.layouts import CONSECUTIVE_PROTOCOL, Placement, Region
-from unisteer.envs.shift import ShiftSpec
+from unisteer.envs.shift import ShiftSpec, deployment_shift
 
 GRID = 7  # vertices per side; vertex index = ix * GRID + iy, iy = 0 is the near (hemmed) edge
 
@@ -35,15 +35,11 @@ class FoldTowelConfig(TaskConfig):
     n_substeps: int = 17  # 510 Hz: the cloth is the costliest scene
     fold_tol: float = 0.045
     mean_tol: float = 0.03
+    # the hem rod not resized, 2 x its mass; perceived object poses off by (2, 2, 1.5) cm at the
+    # default shift_scale 0.1
     shift: ShiftSpec = field(
-        default_factory=lambda: ShiftSpec(
-            table_dz=0.015,
-            mass_scale=2.0,
-            friction_scale=0.6,
-            camera_dpos=(0.03, 0.03, -0.02),
-            camera_dpitch=0.05,
-            # perceived object poses off by (2, 2, 1.5) cm at the default shift_scale 0.1
-            pose_bias=(0.02 / 0.1, 0.02 / 0.1, 0.015 / 0.1, 0.0),
+        default_factory=lambda: deployment_shift(
+            (0.02, 0.02, 0.015), at_scale=0.1, object_scale=1.0, mass_scale=2.0
         )
     )
 

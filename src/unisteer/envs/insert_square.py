@@ -15,7 +15,7 @@ import numpy as np
 from unisteer.envs.base import GripperTaskEnv, TaskConfig
 from unisteer.envs.geometry import quat_from_yaw
 from unisteer.envs.layouts import Placement, Region
-from unisteer.envs.shift import ShiftSpec
+from unisteer.envs.shift import ShiftSpec, deployment_shift
 
 
 @dataclass(frozen=True)
@@ -29,17 +29,10 @@ class InsertSquareConfig(TaskConfig):
     episode_seconds: float = 10.0
     success_hold_s: float = 0.0
     insert_depth: float = 0.025
+    # the peg larger, not smaller; perceived object poses off by (7, 0, 0) mm at the default
+    # shift_scale 0.3
     shift: ShiftSpec = field(
-        default_factory=lambda: ShiftSpec(
-            table_dz=0.015,
-            object_scale=1.04,
-            mass_scale=1.5,
-            friction_scale=0.6,
-            camera_dpos=(0.03, 0.03, -0.02),
-            camera_dpitch=0.05,
-            # perceived object poses off by (7, 0, 0) mm at the default shift_scale 0.3
-            pose_bias=(0.007 / 0.3, 0.0, 0.0, 0.0),
-        )
+        default_factory=lambda: deployment_shift((0.007, 0.0, 0.0), at_scale=0.3, object_scale=1.04)
     )
 
     def __post_init__(self) -> None:

@@ -15,7 +15,7 @@ import numpy as np
 from unisteer.envs.base import GripperTaskEnv, TaskConfig
 from unisteer.envs.geometry import quat_from_yaw, quat_mul, quat_to_mat
 from unisteer.envs.layouts import Placement, Region
-from unisteer.envs.shift import ShiftSpec
+from unisteer.envs.shift import ShiftSpec, deployment_shift
 
 
 @dataclass(frozen=True)
@@ -30,18 +30,8 @@ class PickSpoonConfig(TaskConfig):
     episode_seconds: float = 8.0
     tilt_deg: float = 10.0
     lift_height: float = 0.05
-    shift: ShiftSpec = field(
-        default_factory=lambda: ShiftSpec(
-            table_dz=0.015,
-            object_scale=0.85,
-            mass_scale=1.5,
-            friction_scale=0.6,
-            camera_dpos=(0.03, 0.03, -0.02),
-            camera_dpitch=0.05,
-            # perceived object poses off by (2, 2, 1.5) cm at the default shift_scale 2.0
-            pose_bias=(0.02 / 2.0, 0.02 / 2.0, 0.015 / 2.0, 0.0),
-        )
-    )
+    # perceived object poses off by (2, 2, 1.5) cm at the default shift_scale 2.0
+    shift: ShiftSpec = field(default_factory=lambda: deployment_shift((0.02, 0.02, 0.015), at_scale=2.0))
 
     def __post_init__(self) -> None:
         super().__post_init__()

@@ -75,6 +75,25 @@ class ShiftSpec:
         )
 
 
+def deployment_shift(pose_error: tuple[float, float, float], at_scale: float, **fields: float) -> ShiftSpec:
+    """The tasks' deployment shift at magnitude 1 (each task's ``TaskConfig.shift``): the table
+    1.5 cm higher, the shifted bodies at 0.85 x the size, 1.5 x the mass and 0.6 x the friction, the
+    side camera moved by (3, 3, -2) cm and pitched by 0.05 rad, and the perceived object positions
+    off by ``pose_error`` (m, world frame) at magnitude ``at_scale`` (the task's default
+    ``shift_scale``). ``fields`` replace any of these :class:`ShiftSpec` fields for one task."""
+    dx, dy, dz = pose_error
+    spec = dict(
+        table_dz=0.015,
+        object_scale=0.85,
+        mass_scale=1.5,
+        friction_scale=0.6,
+        camera_dpos=(0.03, 0.03, -0.02),
+        camera_dpitch=0.05,
+        pose_bias=(dx / at_scale, dy / at_scale, dz / at_scale, 0.0),
+    )
+    return ShiftSpec(**{**spec, **fields})  # type: ignore[arg-type]
+
+
 def scale_body(model: mujoco.MjModel, body_id: int, scale: float, mass_scale: float) -> None:
     """Scale a body's geoms and sites uniformly about its frame origin (in place)."""
     geoms = np.flatnonzero(model.geom_bodyid == body_id)

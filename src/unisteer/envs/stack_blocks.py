@@ -16,7 +16,7 @@ import numpy as np
 from unisteer.envs.base import GripperTaskEnv, TaskConfig
 from unisteer.envs.geometry import quat_from_yaw
 from unisteer.envs.layouts import Placement, Region
-from unisteer.envs.shift import ShiftSpec
+from unisteer.envs.shift import ShiftSpec, deployment_shift
 
 
 @dataclass(frozen=True)
@@ -33,18 +33,8 @@ class StackBlocksConfig(TaskConfig):
     align_tol: float = 0.015
     height_tol: float = 0.006
     max_speed: float = 0.05
-    shift: ShiftSpec = field(
-        default_factory=lambda: ShiftSpec(
-            table_dz=0.015,
-            object_scale=0.85,
-            mass_scale=1.5,
-            friction_scale=0.6,
-            camera_dpos=(0.03, 0.03, -0.02),
-            camera_dpitch=0.05,
-            # perceived object poses off by (2, 2, 1.5) cm at the default shift_scale 0.3
-            pose_bias=(0.02 / 0.3, 0.02 / 0.3, 0.015 / 0.3, 0.0),
-        )
-    )
+    # perceived object poses off by (2, 2, 1.5) cm at the default shift_scale 0.3
+    shift: ShiftSpec = field(default_factory=lambda: deployment_shift((0.02, 0.02, 0.015), at_scale=0.3))
 
     def __post_init__(self) -> None:
         super().__post_init__()
