@@ -21,6 +21,7 @@ from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from unisteer.adapt.config import METHODS, SCHEDULES, AdaptConfig
+from unisteer.rl.config import DEFAULT_NOISE_BOUND
 
 CONTROL_HZ = 30.0
 """Control rate of the paper's robot (and of our environments): env steps per second."""
@@ -316,11 +317,11 @@ class PresetRecipe:
         common: dict[str, Any] | None = None,
     ) -> ExperimentPreset:
         """The preset for these parameters (None: the recipe's default); ``budgets(tasks)`` gives
-        the env steps per task. What every preset shares: the settings common to all methods
-        (noise bound, SAC preset, one pure-human trajectory per round; the learner's settings are
-        the SAC preset's and AdaptConfig's defaults, chosen by benchmarks/settings.py), Tables 2
-        and 4 restricted to the preset's tasks, and Table 3's solvers; ``common`` overrides the
-        shared settings."""
+        the env steps per task. What every preset shares: the settings common to all methods (the
+        noise bound :data:`~unisteer.rl.config.DEFAULT_NOISE_BOUND`, the ``cpu`` SAC preset, one
+        pure-human trajectory per round; the learner's settings are the SAC preset's and
+        AdaptConfig's defaults, chosen by benchmarks/settings.py), Tables 2 and 4 restricted to the
+        preset's tasks, and Table 3's solvers; ``common`` overrides the shared settings."""
         tasks = self.tasks if tasks is None else tasks
         rounds = self.episodes_per_round if episodes_per_round is None else episodes_per_round
         t2, t4 = table2_default(), table4_default()
@@ -333,7 +334,7 @@ class PresetRecipe:
                 "episodes_per_round": rounds,
                 "warmup_episodes": self.warmup_episodes,
                 "eval_every_rounds": self.eval_every_rounds,
-                "noise_bound": 2.0,
+                "noise_bound": DEFAULT_NOISE_BOUND,
                 "sac_preset": "cpu",
                 "pure_human_per_round": 1,
                 **(common or {}),
