@@ -79,3 +79,19 @@ def test_bias_scales_with_magnitude_and_is_validated():
     assert spec.at(0.0).pose_bias == (0.0, 0.0, 0.0, 0.0)
     with pytest.raises(ValueError, match="pose_bias must have 4 entries"):
         ShiftSpec(pose_bias=(0.01, 0.0, 0.0))  # type: ignore[arg-type]
+
+
+@pytest.mark.parametrize(
+    ("task", "error_m"),
+    [
+        ("pick_spoon", (0.02, 0.02, 0.015)),
+        ("stack_blocks", (0.02, 0.02, 0.015)),
+        ("insert_square", (0.007, 0.0, 0.0)),
+        ("fold_towel", (0.02, 0.02, 0.015)),
+    ],
+)
+def test_the_declared_pose_error_is_reached_at_the_default_scale(task, error_m):
+    # deployment_shift's at_scale must be the task's default shift_scale, or the deployed pose
+    # error is not the one the task declares.
+    cfg = task_class(task).default_config()
+    assert cfg.shift.at(cfg.shift_scale).pose_bias == pytest.approx((*error_m, 0.0), abs=1e-12)
