@@ -115,3 +115,22 @@ def test_one_set_parser_nests_group_fields():
     assert parse_sets([f"{group}.{leaf}=none"]) == {group: {leaf: None}}
     with pytest.raises(UserError, match="unknown group 'nosuch'"):
         parse_sets(["nosuch.x=1"])
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_a_preset_is_its_recipe_and_its_parameters(name):
+    from unisteer.experiments.presets import full, quick
+
+    recipe = {"quick": quick, "full": full}[name].RECIPE
+    preset = get_preset(name)
+    assert preset.name == recipe.name
+    assert (preset.table1.tasks, preset.table1.methods) == (recipe.tasks, recipe.methods)
+    assert preset.common["warmup_episodes"] == recipe.warmup_episodes
+    assert preset.common["eval_every_rounds"] == recipe.eval_every_rounds
+    assert preset.common["episodes_per_round"] == recipe.episodes_per_round
+    assert preset.table3.max_samples == recipe.table3_max_samples
+    given = get_preset(name, tasks=("fold_towel",), methods=("dsrl",), episodes_per_round=3, seeds=(7,))
+    assert (given.table1.tasks, given.table1.methods, given.seeds) == (("fold_towel",), ("dsrl",), (7,))
+    assert given.common["episodes_per_round"] == 3 and list(given.budget_env_steps) == ["fold_towel"]
+    with pytest.raises(TypeError, match="warmup_episode"):  # a misspelt parameter is never ignored
+        get_preset(name, warmup_episode=1)
