@@ -8,12 +8,15 @@ Public API (docs/real_robot.md)::
     from unisteer.robots.piper import PiperRobot, PiperConfig     # needs the [robot] extra
     from unisteer.robots.cameras import OpenCVCamera, FakeCamera  # OpenCV: the [robot] extra
     from unisteer.robots.virtual_piper import VirtualPiper        # a simulated Piper on a CAN bus
+    env = SceneEnv(safe, ConsoleOperator(), max_steps=450)        # a real scene: the operator
+    obs, info = env.reset(); res = execute_chunk(env, chunk)      # resets it and labels success
 
 ``piper_sdk``, ``python-can`` and ``cv2`` are imported inside the one module that needs each, when a
 driver or camera is constructed, never by ``import unisteer.robots``. The package sits on the bottom
 floor beside ``envs`` and imports no other ``unisteer`` package (tests/test_layers.py).
 """
 
+from unisteer.robots.episodes import ConsoleOperator, Operator, SceneEnv, ScriptedOperator
 from unisteer.robots.protocol import (
     CONTROL_HZ,
     TARGET_DIM,
@@ -36,9 +39,11 @@ from unisteer.robots.sim import ROBOTS, RobotEnv, SimRobot, SimSideHuman, make_r
 __all__ = [
     "CONTROL_HZ",
     "LIMITS",
+    "Operator",
     "ROBOTS",
     "TARGET_DIM",
     "ChunkReport",
+    "ConsoleOperator",
     "EmergencyStopError",
     "Pacer",
     "Robot",
@@ -48,6 +53,8 @@ __all__ = [
     "SafeRobot",
     "SafetyConfig",
     "SafetyViolationError",
+    "SceneEnv",
+    "ScriptedOperator",
     "SimRobot",
     "SimSideHuman",
     "limit_target",
