@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from machine import machine_info
+from machine import machine_info, machine_line
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.learner import actor_obs_spec, build_noise_agent, steered_policy
 from unisteer.policies import FlowMatchingPolicy
@@ -150,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
         "# What the noise actor reads in image mode: cost of `prefix` against `cnn`",
         "",
         "Command: `.venv/bin/python benchmarks/actor_obs.py`. Machine: "
-        f"{machine['cpu']}, {machine['logical_cpus']} logical CPUs, torch {machine['torch']}; load average "
+        f"{machine_line(machine)}; load average "
         f"at the end {machine['loadavg'][0]:.1f}. {args.note}".rstrip(),
         "",
         f"Learner: the run's default (`cpu` SAC preset), batch {ref['batch_size']}; acting: one observation, "

@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from machine import machine_info
+from machine import machine_info, machine_line
 from unisteer.adapt.async_loop import AsyncAdaptation, AsyncOptions
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.loop import Adaptation
@@ -173,7 +173,7 @@ def fmt(v: Any, spec: str = ".1f") -> str:
 
 def table(rows: list[dict[str, Any]], machine: dict[str, Any]) -> list[str]:
     lines = [
-        f"Machine: {machine['cpu']}, {machine['logical_cpus']} logical CPUs, torch {machine['torch']}, "
+        f"Machine: {machine_line(machine)}, "
         f"{machine['threads']} torch thread(s); shared with other users: load average per run below.",
         f"Target: p99 control period <= {TARGET_MS:.1f} ms (1.2 x 33.3 ms at {CONTROL_HZ:g} Hz). "
         "'loop': every period but those holding the simulated human's planning of a takeover chunk.",

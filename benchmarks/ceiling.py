@@ -31,7 +31,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from machine import machine_info, machine_line  # noqa: E402  (beside this script)
+from machine import machine_info, machine_line, pct  # noqa: E402  (beside this script)
 from unisteer.adapt.ceiling import steering_ceiling  # noqa: E402
 from unisteer.adapt.config import AdaptConfig  # noqa: E402
 from unisteer.adapt.pretrain import pretrain  # noqa: E402
@@ -63,9 +63,6 @@ def measure(task: str, seed: int, bounds: list[float | None], runs: Path) -> dic
         "seconds": time.perf_counter() - start,
     }
 
-
-def _pct(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.0f}"
 
 
 def _mean_sd(values: list[float | None]) -> str:
@@ -162,9 +159,9 @@ def main() -> None:
             data["seconds"] += res["seconds"]
             args.json.write_text(json.dumps(data, indent=1))
             cells = " ".join(
-                f"{'exact' if r['bound'] is None else r['bound']}:{_pct(r['overall'])}" for r in res["rows"]
+                f"{'exact' if r['bound'] is None else r['bound']}:{pct(r['overall'])}" for r in res["rows"]
             )
-            base = _pct(res["base"]["overall"])
+            base = pct(res["base"]["overall"])
             print(f"{task} seed {seed}: base {base} oracle {cells} ({res['seconds']:.0f} s)")
     md = to_markdown(data)
     print(md)

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from machine import cpu_model
+from machine import cpu_model, machine_line
 from unisteer.rl import ReplayBuffer, SACAgent, StateEncoder, get_preset
 
 OBS_DIM, NOISE_SHAPE, BATCH, FILL = 64, (16, 7), 256, 10_000
@@ -237,7 +237,7 @@ def render_markdown(r: dict[str, Any]) -> str:
     lines = [
         "# Learner throughput: unisteer SAC vs stable-baselines3 SAC", "",
         f"Command: `{r['command']}`", "",
-        f"Machine: {m['cpu']}, {m['logical_cpus']} logical CPUs, torch {m['torch']}, stable-baselines3 "
+        f"Machine: {machine_line(m)}, stable-baselines3 "
         f"{m['stable_baselines3']}; 1-min load average {m['loadavg_start'][0]:.2f} at start and "
         f"{m['loadavg_end'][0]:.2f} at end (other sessions' jobs share these 2 cores).", "",
         f"Batch {r['settings']['batch']}, observation {r['settings']['obs_dim']} (state), "

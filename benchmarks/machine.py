@@ -1,4 +1,5 @@
-"""What the benchmarks say about the machine they ran on (imported by the scripts beside it)."""
+"""What the benchmarks say about the machine they ran on, and the number formats their pages share
+(imported by the scripts beside it)."""
 
 from __future__ import annotations
 
@@ -40,3 +41,8 @@ def machine_line(machine: Mapping[str, object] | str) -> str:
     if isinstance(machine, str):
         return machine
     return f"{machine['cpu']}, {machine['logical_cpus']} logical CPUs, torch {machine['torch']}"
+
+
+def pct(x: float | None) -> str:
+    """A fraction as a whole percentage for a results table (``0.853`` -> ``"85"``; None -> ``"-"``)."""
+    return "-" if x is None else f"{100 * x:.0f}"

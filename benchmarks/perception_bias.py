@@ -36,7 +36,7 @@ from pathlib import Path  # noqa: E402
 
 import torch  # noqa: E402
 
-from machine import machine_info  # noqa: E402
+from machine import machine_info, pct  # noqa: E402
 from unisteer.adapt.config import AdaptConfig  # noqa: E402
 from unisteer.adapt.evaluation import flow_agent  # noqa: E402
 from unisteer.adapt.pretrain import pretrain  # noqa: E402
@@ -83,9 +83,6 @@ def measure(task: str, base: str, biases: list[tuple[float, ...]], runs: Path) -
     return rows
 
 
-def _pct(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.0f}"
-
 
 def to_markdown(data: dict) -> str:
     lines = [
@@ -109,8 +106,8 @@ def to_markdown(data: dict) -> str:
             " **declared**" if r["declared"] else ""
         )
         z, n = r["mode"], r["sample"]
-        cells = [_pct(z[s]) for s in SPLITS] + [_pct(n[s]) for s in SPLITS]
-        lines.append(f"| {r['task']} | {name} | " + " | ".join(cells) + f" | {_pct(r.get('expert'))} |")
+        cells = [pct(z[s]) for s in SPLITS] + [pct(n[s]) for s in SPLITS]
+        lines.append(f"| {r['task']} | {name} | " + " | ".join(cells) + f" | {pct(r.get('expert'))} |")
     return "\n".join(lines) + "\n"
 
 

@@ -34,7 +34,7 @@ from pathlib import Path  # noqa: E402
 
 import torch  # noqa: E402
 
-from machine import machine_info, machine_line  # noqa: E402  (beside this script)
+from machine import machine_info, machine_line, pct  # noqa: E402  (beside this script)
 from unisteer.adapt.ceiling import correction_noise, steering_ceiling  # noqa: E402
 from unisteer.adapt.config import AdaptConfig  # noqa: E402
 from unisteer.adapt.evaluation import flow_agent  # noqa: E402
@@ -108,9 +108,6 @@ def _label(r: dict) -> str:
     return r["base"] + (" image" if r.get("obs_mode", "state") == "image" else "")
 
 
-def _pct(x: float | None) -> str:
-    return "-" if x is None else f"{100 * x:.0f}"
-
 
 def to_markdown(data: dict) -> str:
     bounds = data["bounds"]
@@ -132,8 +129,8 @@ def to_markdown(data: dict) -> str:
         for split in SPLITS:
             if r["z0"][split] is None:
                 continue
-            cells = [r["task"], _label(r), split, _pct(r["z0"][split]), _pct(r["sample"][split])]
-            cells += [_pct(row[split]) for row in r["ceiling"]]
+            cells = [r["task"], _label(r), split, pct(r["z0"][split]), pct(r["sample"][split])]
+            cells += [pct(row[split]) for row in r["ceiling"]]
             lines.append("| " + " | ".join(cells) + " |")
     lines += [
         "",
@@ -241,9 +238,9 @@ def main() -> None:
             data["results"].sort(key=_order)
             data["seconds"] += res["seconds"]
             args.json.write_text(json.dumps(data, indent=1))
-            ceil = " ".join(f"b{r['bound']:g}:{_pct(r['overall'])}" for r in res["ceiling"])
+            ceil = " ".join(f"b{r['bound']:g}:{pct(r['overall'])}" for r in res["ceiling"])
             print(
-                f"{task} {base}: z0 {_pct(res['z0']['overall'])} N(0,I) {_pct(res['sample']['overall'])} "
+                f"{task} {base}: z0 {pct(res['z0']['overall'])} N(0,I) {pct(res['sample']['overall'])} "
                 f"oracle {ceil} rms {res['corrections']['noise_rms_median']:.2f} ({res['seconds']:.0f} s)",
                 flush=True,
             )
