@@ -285,6 +285,18 @@ class AdaptConfig:
         except UserError as err:
             raise ValueError(str(err)) from None
 
+    def make_human(self, horizon: int):
+        """The run's intervention source returning ``(horizon, 7)`` chunks: None for a method
+        without a human (DSRL), the person on ``takeover_device``, else the simulated human of
+        ``human``."""
+        if not self.uses_human:
+            return None
+        if self.takeover_device:
+            return self.takeover_source(horizon)
+        from unisteer.human import SimulatedHuman
+
+        return SimulatedHuman(self.task, self.human, horizon=horizon)
+
     def takeover_source(self, horizon: int):
         """The person on ``takeover_device`` as an intervention source returning ``(horizon, 7)``
         chunks (:class:`~unisteer.human.devices.TeleopHuman`; the device opens at the first

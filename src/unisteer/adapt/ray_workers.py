@@ -98,7 +98,6 @@ class SimWorker:
                  fault: dict[str, Any] | None = None, pace_hz: float | None = None) -> None:
         from unisteer.adapt.learner import build_noise_agent, steered_policy
         from unisteer.envs import make, task_class
-        from unisteer.human import SimulatedHuman
         from unisteer.policies import FlowMatchingPolicy
 
         torch.set_num_threads(1)
@@ -109,8 +108,7 @@ class SimWorker:
         self.env = make(self.cfg.task, obs_mode=self.cfg.obs_mode, shift=self.cfg.shift,
                         image_size=int(self.steered.policy.config.image_size))
         self.task_cls = task_class(self.cfg.task)
-        self.human = (SimulatedHuman(self.cfg.task, self.cfg.human, horizon=self.steered.horizon)
-                      if self.cfg.uses_human else None)
+        self.human = self.cfg.make_human(self.steered.horizon)
         seed = [self.cfg.seed, 1000 + slot, incarnation]
         self.acting = ActingCopy(build_noise_agent(self.cfg, self.steered, sac=self.cfg.sac_config()),
                                  seed=int(np.random.default_rng(seed).integers(2**31 - 1)))

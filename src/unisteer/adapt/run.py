@@ -31,7 +31,6 @@ from unisteer.envs import ID, OOD, make, task_class
 from unisteer.errors import one_line
 from unisteer.eval.protocol import Agent, evaluate
 from unisteer.files import parse_json, seal, unseal, write_atomic
-from unisteer.human import SimulatedHuman
 from unisteer.policies import FlowMatchingPolicy
 
 CONTROL_HZ = 30.0
@@ -253,7 +252,7 @@ class RunBase:
         self.fingerprint = policy_fingerprint(policy)
         self.task_cls = task_class(cfg.task)
         self.env = make(cfg.task, obs_mode=cfg.obs_mode, shift=cfg.shift, image_size=self.image_size)
-        self.human = self._make_human()
+        self.human = cfg.make_human(self.steered.horizon)
         self.robot = robot
         if robot is not None:  # the same task through the robot protocol and its safety layer
             from unisteer.robots.sim import attach_robot
@@ -277,15 +276,6 @@ class RunBase:
         self.logger = MetricLogger(self.run_dir, tensorboard=tensorboard)
         if resume and self._resume_event is not None:
             self.logger.log("resume", self._resume_event)
-
-    def _make_human(self) -> Any | None:
-        """The run's intervention source: None without a human (DSRL), a person on
-        ``cfg.takeover_device``, else the simulated human of ``cfg.human``."""
-        if not self.cfg.uses_human:
-            return None
-        if self.cfg.takeover_device:
-            return self.cfg.takeover_source(self.steered.horizon)
-        return SimulatedHuman(self.cfg.task, self.cfg.human, horizon=self.steered.horizon)
 
     @property
     def human_replays(self) -> bool:
