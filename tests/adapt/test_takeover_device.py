@@ -90,34 +90,29 @@ def test_config_checks_the_device_and_its_options(scripted):
     assert source.replayable is False
 
 
-def test_the_persons_chunks_are_executed_and_journaled(tmp_path, base_policy, scripted):
-    cfg = AdaptConfig(method="unisteer", total_env_steps=700, seed=0, takeover_device="scripted", **SMALL)
-    run = _run(cfg, tmp_path / "run", base_policy)
-    device = run.human.device
-    assert device.opens == 1  # opened once, at the first episode
-    rounds = [r for r in read_metrics(tmp_path / "run", "round")]
-    human_chunks = sum(r["human/chunks"] for r in rounds)
-    # every chunk the person gave was executed and counted: the engaged reads, plus the chunks of
-    # the pure episodes (a pure episode is the person's whether or not they are engaged)
-    assert human_chunks == run.human.counters["chunks"] > 0
-    assert device.engaged_reads <= human_chunks
-    assert sum(r["rollout/pure_human"] for r in rounds) == len(rounds)  # one pure episode per round
-    assert sum(r["human/interventions"] for r in rounds) > 0  # takeovers outside the pure episodes
-    rows = scan_journal(tmp_path / "run" / "demo_buffer.journal").rows
-    assert rows == run.demo_buffer.num_added > 0  # every correction is in the journal
-    saved = json.loads((tmp_path / "run" / "config.json").read_text())
-    assert saved["takeover_device"] == "scripted"
-
-
-def test_resume_keeps_a_persons_corrections_after_the_checkpoint(tmp_path, base_policy, scripted):
-    """A kill after round 2's corrections but before its checkpoint: the run directory of round 1
-    with round 2's journal. A resume keeps those rows (counted as kept) and sets nothing aside."""
+def test_a_persons_chunks_are_journaled_and_a_resume_keeps_those_after_the_checkpoint(
+    tmp_path, base_policy, scripted
+):
+    """Round 1 with a scripted person: every chunk they give is executed, counted and journaled.
+    Then a kill after round 2's corrections but before its checkpoint (round 1's run directory with
+    round 2's journal): a resume keeps those rows (counted as kept) and sets nothing aside, as a
+    person cannot replay the round (the simulated human's set-aside is test_loop's)."""
     cfg = AdaptConfig(method="unisteer", total_env_steps=2000, seed=0, takeover_device="scripted", **SMALL)
     straight = tmp_path / "straight"
-    _run(cfg, straight, base_policy, rounds=1)
+    run = _run(cfg, straight, base_policy, rounds=1)
+    device = run.human.device
+    assert device.opens == 1  # opened once, at the first episode
+    (record,) = read_metrics(straight, "round")
+    # every chunk the person gave was executed and counted: the engaged reads, plus the chunks of
+    # the pure episode (a pure episode is the person's whether or not they are engaged)
+    assert record["human/chunks"] == run.human.counters["chunks"] > device.engaged_reads > 0
+    assert record["rollout/pure_human"] == 1 and record["human/interventions"] > 0
+    rows_at_checkpoint = scan_journal(straight / "demo_buffer.journal").rows
+    assert rows_at_checkpoint == run.demo_buffer.num_added > 0  # every correction is in the journal
+    assert json.loads((straight / "config.json").read_text())["takeover_device"] == "scripted"
+
     killed = tmp_path / "killed"
     shutil.copytree(straight, killed)
-    rows_at_checkpoint = scan_journal(killed / "demo_buffer.journal").rows
     _run(cfg, straight, base_policy, rounds=1, resume=True)  # round 2, with its checkpoint
     rows_after_round2 = scan_journal(straight / "demo_buffer.journal").rows
     assert rows_after_round2 > rows_at_checkpoint
@@ -133,30 +128,8 @@ def test_resume_keeps_a_persons_corrections_after_the_checkpoint(tmp_path, base_
         assert scan_journal(killed / "demo_buffer.journal").rows > rows_after_round2
     finally:
         run.close()
-    resumes = [r for r in read_metrics(killed, "resume")]
+    resumes = read_metrics(killed, "resume")
     assert resumes[-1]["resume/kept_rows"] == rows_after_round2 - rows_at_checkpoint
-
-
-def test_the_simulated_human_sets_the_same_rows_aside(tmp_path, base_policy):
-    """The counterpart: the simulated human replays the round, so the rows are set aside and
-    checked against the regenerated ones."""
-    cfg = AdaptConfig(method="unisteer", total_env_steps=2000, seed=0, **SMALL)
-    straight = tmp_path / "straight"
-    _run(cfg, straight, base_policy, rounds=1)
-    killed = tmp_path / "killed"
-    shutil.copytree(straight, killed)
-    _run(cfg, straight, base_policy, rounds=1, resume=True)
-    shutil.copy(straight / "demo_buffer.journal", killed / "demo_buffer.journal")
-    run = Adaptation(cfg, killed, policy=base_policy, resume=True, progress=False)
-    try:
-        event = [json.loads(line) for line in (killed / "resume.jsonl").read_text().splitlines()][-1]
-        assert event["kept"] == 0 and event["set_aside"] > 0
-        run.run(max_rounds=1)
-    finally:
-        run.close()
-    assert run.replay is None  # the replay was reported ...
-    report = [json.loads(line) for line in (killed / "resume.jsonl").read_text().splitlines()][-1]
-    assert report["replay_mismatched"] == 0 and report["replay_matched"] == event["set_aside"]
 
 
 def test_cli_runs_a_person_on_a_real_sdl_gamepad(tmp_path, runs_dir, base_policy_dir, monkeypatch):
