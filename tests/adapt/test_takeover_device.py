@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
+from tests.adapt.test_loop import _run
 from unisteer.adapt import Adaptation
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.metrics import read_metrics
@@ -61,15 +62,6 @@ class ScriptedDevice:
 @pytest.fixture
 def scripted(monkeypatch):
     monkeypatch.setitem(DEVICES, "scripted", (ScriptedDevice, ScriptedConfig))
-
-
-def _run(cfg, run_dir, policy, rounds=None, resume=False):
-    run = Adaptation(cfg, run_dir, policy=policy, resume=resume, progress=False)
-    try:
-        run.run(max_rounds=rounds)
-    finally:
-        run.close()
-    return run
 
 
 def test_config_checks_the_device_and_its_options(scripted):
