@@ -44,3 +44,14 @@ def test_pool_runs_everything_records_failures_and_resume_retries_only_those(tmp
     outcomes = execute_plan(plan, out, resume=True, jobs=1, progress=False, execute=fake_execute)
     assert sorted(o.status for o in outcomes) == ["failed"] + ["skipped"] * 5
     assert len(_log(out)) == 7 and _log(out)[-1]["resumed"] is True
+
+
+def test_runner_log_names_paths_relative_to_the_working_directory(tmp_path, monkeypatch):
+    from unisteer.experiments.runner import portable
+
+    monkeypatch.chdir(tmp_path)
+    here = str(tmp_path.resolve())
+    msg = f"DemoStoreError: {here}/runs/demos/x/episode_000000.parquet: corrupt; moved {here} aside"
+    assert portable(msg) == "DemoStoreError: runs/demos/x/episode_000000.parquet: corrupt; moved . aside"
+    assert portable("/elsewhere/file: bad") == "/elsewhere/file: bad"  # only this directory's prefix
+    assert portable(None) is None

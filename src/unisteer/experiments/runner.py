@@ -95,6 +95,16 @@ def _execute(config: dict[str, Any], run_dir: str, runs_dir: str, resume: bool, 
     return time.perf_counter() - start
 
 
+def portable(text: str | None) -> str | None:
+    """``text`` with the working directory's absolute path (and a trailing ``/``) taken out, so an
+    error message in the committed ``runner.jsonl`` names paths relative to where the command ran,
+    not the machine's."""
+    if text is None:
+        return None
+    cwd = str(Path.cwd().resolve())
+    return text.replace(cwd + "/", "").replace(cwd, ".")
+
+
 def _log(out: Path, spec: RunSpec, run_dir: Path, seconds: float, resumed: bool, error: str | None) -> None:
     rec = {
         "status": "failed" if error else "done",
@@ -105,7 +115,7 @@ def _log(out: Path, spec: RunSpec, run_dir: Path, seconds: float, resumed: bool,
         "wall_seconds": seconds,
         "resumed": resumed,
         "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
-        "error": error,
+        "error": portable(error),
     }
     with (out / RUNNER_LOG).open("a", encoding="utf-8") as f:
         f.write(json.dumps(rec) + "\n")
