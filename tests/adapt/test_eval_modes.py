@@ -88,3 +88,22 @@ def test_evaluation_records_both_modes_and_the_headline(tmp_path, base_policy, m
 def test_eval_config_is_validated(bad):
     with pytest.raises(ValueError, match="trials|eval_headline"):
         AdaptConfig(**bad)
+
+
+def test_evaluations_change_no_update(tmp_path, base_policy):
+    """Evaluating after every round or only at the end leaves every round record the same (timing
+    aside): the evaluations use their own environments and generators. ``unisteer demo`` relies on
+    it to evaluate before and after only."""
+    small = {**SMALL, "episodes_per_round": 2, "warmup_episodes": 1}
+    records = {}
+    for every in (1, 1000):
+        cfg = AdaptConfig(method="unisteer", total_env_steps=400, eval_every_rounds=every, **{
+            k: v for k, v in small.items() if k != "eval_every_rounds"})
+        run = adapt.Adaptation(cfg, tmp_path / f"every{every}", policy=base_policy, progress=False)
+        run.run()
+        run.close()
+        rounds = read_metrics(tmp_path / f"every{every}", "round")
+        records[every] = [{k: v for k, v in r.items() if "seconds" not in k} for r in rounds]
+        evals = read_metrics(tmp_path / f"every{every}", "eval")
+        assert len(evals) == (1 + len(rounds) if every == 1 else 2)
+    assert len(records[1]) >= 2 and records[1] == records[1000]

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import io
 import os
+import threading
 
 import numpy as np
 import pytest
@@ -73,11 +74,17 @@ def _pipe_operator() -> tuple[ConsoleOperator, int, io.StringIO]:
     return ConsoleOperator(os.fdopen(read_fd, "r"), out), write_fd, out
 
 
+def _type_later(fd: int, data: bytes, delay: float = 0.2) -> None:
+    """The operator types ``data`` ``delay`` s from now (after the prompt)."""
+    threading.Timer(delay, os.write, (fd, data)).start()
+
+
 def test_console_operator_reads_enter_success_and_stop_from_a_pipe():
     op, w, out = _pipe_operator()
     try:
-        os.write(w, b"s\n\n")  # a stray "s" typed before the prompt does not count
-        op.wait_reset(0, "OOD 1")
+        os.write(w, b"s\n\n")  # typed before the prompt: neither the "s" nor the Enter count
+        _type_later(w, b"\n")
+        op.wait_reset(0, "OOD 1")  # returns on the Enter typed after the prompt
         assert "episode 0: reset the scene (objects at layout OOD 1)" in out.getvalue()
         assert op.poll_success() is False  # nothing typed since
         os.write(w, b"x\ns\n")
@@ -86,9 +93,14 @@ def test_console_operator_reads_enter_success_and_stop_from_a_pipe():
         os.write(w, b"q\n")
         op.poll_success()
         assert op.stop_requested
+        op.stop_requested = False
+        os.write(w, b"q\n")  # a stop typed between episodes is not dropped with the other lines
+        _type_later(w, b"\n")
+        op.wait_reset(1, None)
+        assert op.stop_requested
         os.close(w)
         with pytest.raises(EOFError):
-            op.wait_reset(1, None)
+            op.wait_reset(2, None)
     finally:
         op.stdin.close()
 
@@ -101,13 +113,16 @@ def test_the_operators_stop_request_emergency_stops_the_arm():
     op, w, _ = _pipe_operator()
     env = SceneEnv(safe, op, max_steps=100)
     try:
-        os.write(w, b"\n")
+        _type_later(w, b"\n")
         env.reset()
         os.write(w, b"q\n")
         env.step_physics(env.proprio())
         assert env.counters()["scene/operator_stops"] == 1 and safe.estopped
         with pytest.raises(EmergencyStopError):
             env.step_physics(env.proprio())
+        safe.release()  # the operator checked the arm: one request was one stop
+        env.step_physics(env.proprio())
+        assert env.counters()["scene/operator_stops"] == 1 and not safe.estopped
     finally:
         os.close(w)
         env.close()

@@ -57,7 +57,7 @@ def parse_sets(
     --human-set`` with ``known`` = the device's fields).
 
     Values are JSON (``none`` is ``None``; anything that is not JSON is a string). Returns the
-    overrides as a nested dict (``human.p_takeover=0.5`` -> ``{"human": {"p_takeover": 0.5}}``);
+    overrides as a nested dict (``human.stall_chunks=6`` -> ``{"human": {"stall_chunks": 6}}``);
     every key must be a key of ``known`` (default: the :class:`AdaptConfig` fields), or of one of its
     dict-valued groups unless ``groups=False``. Raises :class:`UserError` naming ``flag`` and the item
     otherwise.

@@ -39,8 +39,9 @@ class AdaptConfig:
     task: str = "pick_spoon"
     """Registered task name (``unisteer.envs.TASKS``)."""
     method: str = "unisteer"
-    """``dsrl`` (noise-space SAC, no human), ``unisteer`` (SAC + inverted human corrections) or
-    ``dagger`` (pure human trajectories; a copy of the flow policy fine-tuned in action space)."""
+    """``dsrl`` (noise-space SAC, no human), ``unisteer`` (SAC + inverted human corrections),
+    ``dagger`` (pure human trajectories; a copy of the flow policy fine-tuned in action space) or
+    ``hg_dagger`` (human-gated takeovers in the learner's rollouts, fine-tuned the same way)."""
     seed: int = 0
     """Seeds the actor/critic, the noise draws, the training placements and the simulated human."""
     # --- base policy -------------------------------------------------------------------------

@@ -128,7 +128,8 @@ class Adaptation(RunBase):
         self.noise_gen.set_state(ck["noise_gen"])
         self.burst_done = bool(ck["burst_done"])
         # The demo buffer holds the journal's rows up to the checkpoint (RunBase._rewind moved the
-        # later ones aside; the replayed round regenerates them), so every buffer is as it was.
+        # later ones aside; the replayed round regenerates them), so every buffer is as it was; with
+        # a person (not replayable) it also holds their rows given since, which _rewind kept.
 
     # ------------------------------------------------------------------ learning
     def _sft_step(self) -> None:

@@ -558,7 +558,7 @@ class RunBase:
 
     def _resume_summary(self) -> dict[str, int]:
         """Totals of ``resume.jsonl``: resumes, correction records set aside and how the replays
-        matched them, torn bytes moved aside (all 0 for a run never resumed)."""
+        matched them, a person's rows kept, torn bytes moved aside (all 0 for a run never resumed)."""
         path = self.run_dir / "resume.jsonl"
         events = [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
         starts = [e for e in events if e["event"] == "resume"]
@@ -566,6 +566,7 @@ class RunBase:
         return {
             "resumes": len(starts),
             "set_aside": sum(e["set_aside"] for e in starts),
+            "kept": sum(e.get("kept", 0) for e in starts),
             "torn_bytes": sum(e["torn_bytes"] for e in starts),
             "replay_matched": sum(e["replay_matched"] for e in checks),
             "replay_mismatched": sum(e["replay_mismatched"] for e in checks),

@@ -80,8 +80,9 @@ class SACConfig:
     """Run actor/critic matmuls under CPU bf16 autocast (AMX); weights, losses and Adam stay fp32.
     Off by default: a precision trade-off, benchmarked separately from the fp32 learner."""
     compile: bool = False
-    """``nn.Module.compile()`` the actor and the critics (torch.compile/inductor). Costs tens
-    of seconds of compile time at start-up; state_dict keys are unchanged."""
+    """Compile the critics (``nn.Module.compile()``) and the actor's squash (``torch.compile``; its
+    noise draw stays eager) with torch.compile/inductor. Costs tens of seconds of compile time at
+    start-up; state_dict keys are unchanged."""
     extra: dict[str, Any] = field(default_factory=dict)
     """Free-form notes that travel with checkpoints (not read by the learner)."""
 

@@ -47,8 +47,9 @@ class Operator(Protocol):
 
 
 class ConsoleOperator:
-    """An operator at a terminal: Enter to start an episode, ``s`` + Enter during it for a success
-    (``q`` + Enter requests an emergency stop: :attr:`stop_requested`).
+    """An operator at a terminal: Enter (after the prompt) to start an episode, ``s`` + Enter during
+    it for a success (``q`` + Enter, at any time, requests an emergency stop: :attr:`stop_requested`,
+    which :class:`SceneEnv` acts on at the next step and clears).
 
     Args:
         stdin, stdout: the terminal (a pipe works too). ``stdin`` is read through its file
@@ -83,14 +84,31 @@ class ConsoleOperator:
             raise EOFError("the operator's input closed")
 
     def wait_reset(self, episode: int, layout: Any | None) -> None:
+        self._drain()  # an Enter (or anything) typed before this prompt does not start the episode
         where = f" (objects at layout {layout})" if layout is not None else ""
         self._say(f"episode {episode}: reset the scene{where}, then press Enter; during the episode "
                   "type s + Enter when the task is done, q + Enter to stop the arm")
-        while True:  # lines typed before the Enter (a stray "s") do not count for the episode
+        while True:  # lines typed before the Enter (a stray "s") do not count for the episode either
             self._fill(None)
             while self._queue:
-                if self._queue.popleft() == "":
+                line = self._queue.popleft()
+                self.stop_requested |= line == "q"
+                if line == "":
                     return
+
+    def _drain(self) -> None:
+        """Drop every line typed so far (a partial line too), without waiting; a ``q`` among them
+        still requests the stop."""
+        try:
+            while True:
+                self.stop_requested |= "q" in self._queue
+                self._queue.clear()
+                self._fill(0.0)
+                if not self._queue:
+                    break
+        except EOFError:
+            pass
+        self._pending = b""
 
     def poll_success(self) -> bool:
         try:
@@ -172,6 +190,7 @@ class SceneEnv:
         self.steps += report.steps
         success = self.operator.poll_success()
         if getattr(self.operator, "stop_requested", False):
+            self.operator.stop_requested = False  # one request, one stop (release() is the operator's)
             self.safe.emergency_stop()
             self.counts["operator_stops"] += 1
         truncated = not success and self.steps >= self.max_steps

@@ -68,6 +68,10 @@ class SimRobot(RobotBase):
     def emergency_stop(self) -> None:
         self._stopped = True
 
+    def resume(self) -> None:
+        """Leave the stop (``SafeRobot.release`` calls it, as it does the Piper's)."""
+        self._stopped = False
+
     def disconnect(self) -> None:
         self.connected = False
 
