@@ -87,6 +87,9 @@ def to_markdown(data: dict) -> str:
         "",
         f"Machine: {machine_line(data['machine'])}. Wall time {data['seconds'] / 60:.1f} min.",
         "",
+        "Base policies (the `AdaptConfig` defaults of the commit that ran it): "
+        + ", ".join(f"`{r['policy']}`" for r in results) + ".",
+        "",
         "Success (%) on the 20-trial protocol under the deployment shift, mean ± sample std over the "
         f"pretraining seeds {sorted({r['seed'] for r in results})} (one 20-trial protocol each). "
         "`oracle b=...`: at every chunk the expert's next chunk, inverted and brought inside the "
