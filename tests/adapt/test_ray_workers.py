@@ -69,4 +69,7 @@ def test_two_workers_feed_one_learner_and_a_hung_worker_is_replaced(local_ray, b
     rounds = read_metrics(tmp_path / "run", "round")
     versions = [r["ray/weight_version"] for r in rounds]
     assert versions == sorted(versions) and rounds[-1]["ray/workers_replaced"] == 1
+    # each round grants its pure human trajectory (RoundStats refuses a pure one with policy chunks)
+    pure = [r["rollout/pure_human"] for r in rounds]
+    assert 1 <= sum(pure) <= len(rounds), pure
     assert summary["policy_frozen"]

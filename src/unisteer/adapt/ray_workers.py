@@ -4,7 +4,8 @@ When a lab outgrows one robot, the actor/learner split of :mod:`unisteer.adapt.a
 Ray (``pip install -e '.[ray]'``; imported lazily, ``import unisteer.adapt`` never imports it):
 
 * each worker is a Ray actor (:class:`SimWorker`, its own process): the task's simulator (or a
-  robot behind the same protocol), the frozen decoder, the simulated human and its own copy of the
+  robot behind the same protocol), the frozen decoder, the run's human (``AdaptConfig.make_human``:
+  the simulated one, or a person on a takeover device at that robot) and its own copy of the
   noise actor (:class:`~unisteer.adapt.asynchronous.ActingCopy`). One call,
   ``collect(n_chunks, weights, ...)``, acts ``n_chunks`` chunks (episodes carry over from call to
   call) and returns their transitions, the corrections among them raw (the human's chunk, the
@@ -25,7 +26,11 @@ Ray (``pip install -e '.[ray]'``; imported lazily, ``import unisteer.adapt`` nev
 
 Rounds, evaluations, checkpoints and the summary are :class:`~unisteer.adapt.run.RunBase`'s: a
 round ends when ``episodes_per_round`` episodes have finished across the workers (episodes still
-running carry over to the next round). Resuming restarts the workers on fresh episodes.
+running carry over to the next round). Each round grants ``pure_human_per_round`` pure human
+trajectories, as the synchronous loop's rounds start with: the learner hands one grant with each
+call until the round's are given, and the worker makes the next episode it starts a pure one (a
+grant held by a worker that is replaced is lost; ``rollout/pure_human`` counts what ran).
+Resuming restarts the workers on fresh episodes.
 """
 
 from __future__ import annotations
@@ -115,6 +120,7 @@ class SimWorker:
         gen_seed = int(np.random.default_rng([*seed, 1]).integers(2**31 - 1))
         self.noise_gen = torch.Generator().manual_seed(gen_seed)
         self.seed, self.episodes, self.calls, self.round = seed, 0, 0, -1
+        self.pure_grants, self.pure = 0, False  # pure episodes granted, not started yet; this one's
         self.obs: dict[str, np.ndarray] | None = None
         self._weights_ref: Any = None
         self.pacer = Pacer(pace_hz) if pace_hz is not None else None
@@ -129,22 +135,25 @@ class SimWorker:
         split = OOD if rng.random() < self.cfg.ood_fraction else ID
         placement = self.task_cls.region(split).sample(rng)
         self.obs, _ = self.env.reset(seed=int(rng.integers(2**31 - 1)), options={"placement": placement})
+        self.pure = self.human is not None and self.pure_grants > 0
+        self.pure_grants -= int(self.pure)
         if self.human:
-            self.human.begin_episode(self.env, pure=False)
+            self.human.begin_episode(self.env, pure=self.pure)
         self.cond = self.steered.encode(self.obs)
         self.actor_obs = self.steered.actor_obs(self.obs, cond=self.cond)
         self.human_chunks = self.policy_chunks = 0
         self.prev_human = False
 
     def collect(self, n_chunks: int, weights: list[Any] | None, *, warm: bool,
-                round_index: int) -> dict[str, Any]:
+                round_index: int, pure_grants: int = 0) -> dict[str, Any]:
         """Act ``n_chunks`` chunks with the latest weights (``[ObjectRef of a Snapshot]``, loaded at
         the call's first chunk boundary if newer; ``z ~ N(0, I)`` while ``warm``). Returns ``{"slot",
         "incarnation", "version" (loaded), "chunks": [...], "episodes": [...]}``: per chunk
         ``actor_obs``, ``z`` (None for a correction), ``reward``, ``next_actor_obs``, ``flags``,
         ``steps``, ``corrected`` and, corrected, ``action_h: (H, 7)`` and ``cond`` for the learner's
         inversion; per finished episode its success and chunk counts; ``periods`` / ``boundary`` /
-        ``takeover``: the control periods (s) of this call's steps when paced (as :class:`Pacer`)."""
+        ``takeover``: the control periods (s) of this call's steps when paced (as :class:`Pacer`).
+        ``pure_grants``: pure human episodes granted with this call (the next ones it starts)."""
         import ray
 
         self.calls += 1
@@ -157,6 +166,7 @@ class SimWorker:
         if self.human and round_index != self.round:
             self.human.begin_round(round_index)
             self.round = round_index
+        self.pure_grants += int(pure_grants)
         if weights is not None and weights[0] != self._weights_ref:  # at this chunk boundary
             self.acting.load(ray.get(weights[0]))  # a no-op unless newer; checksum checked
             self._weights_ref = weights[0]
@@ -189,7 +199,7 @@ class SimWorker:
             self.obs, self.cond, self.actor_obs = res.obs, next_cond, next_actor_obs
             if res.terminated or res.truncated:
                 episodes.append({"success": bool(res.terminated), "human_chunks": self.human_chunks,
-                                 "policy_chunks": self.policy_chunks})
+                                 "policy_chunks": self.policy_chunks, "pure": self.pure})
                 self.episodes += 1
                 self.obs = None
                 if self.pacer:
@@ -244,6 +254,7 @@ class RayAdaptation(Adaptation):
         self._unpublished = 0
         self.steps_done, self.busy_seconds = 0, 0.0  # update steps run, their wall time (s)
         self.versions_seen: list[int] = []  # the weight version each received chunk was acted with
+        self.pure_left = 0  # pure human episodes of this round not granted yet
 
     # ------------------------------------------------------------------ workers
     def _spawn(self, slot: int) -> None:
@@ -257,8 +268,10 @@ class RayAdaptation(Adaptation):
 
     def _send(self, slot: int) -> None:
         warm = self.state.episodes < self.cfg.warmup_episodes
+        grant = int(self.pure_left > 0)
+        self.pure_left -= grant
         ref = self.workers[slot].collect.remote(self.options.chunks_per_call, self._weights_ref, warm=warm,
-                                                round_index=self.state.round)
+                                                round_index=self.state.round, pure_grants=grant)
         self.inflight[ref] = slot
 
     def _replace(self, slot: int, why: str) -> None:
@@ -328,7 +341,7 @@ class RayAdaptation(Adaptation):
         for ep in batch["episodes"]:
             st.episodes += 1
             rs.end_episode(success=ep["success"], human_chunks=ep["human_chunks"],
-                           policy_chunks=ep["policy_chunks"], pure=False)
+                           policy_chunks=ep["policy_chunks"], pure=ep["pure"])
             if st.episodes >= cfg.warmup_episodes and not self.burst_done:
                 self.burst_done = True
                 if cfg.burst_updates and len(self.rl_buffer) and cfg.schedule != "sft_only":
@@ -377,6 +390,7 @@ class RayAdaptation(Adaptation):
 
     def _play_round(self, rs: RoundStats, bar: tqdm) -> None:
         steps = {"rl": self._rl_step, "sft": self._sft_step}
+        self.pure_left = self.cfg.pure_human_per_round if self.human else 0  # this round's grants
         target = self.state.episodes + self.cfg.episodes_per_round
         while self.state.episodes < target and self.state.env_steps < self.cfg.total_env_steps:
             self._poll(rs, bar, 0.0 if self._pending else 0.05)
