@@ -34,12 +34,15 @@ class OneLineParser(argparse.ArgumentParser):
 
 def user_errors() -> tuple[type[BaseException], ...]:
     """The exceptions the entry point reports as one line with exit status 2: a
-    :class:`~unisteer.errors.UserError` and the errors of damaged run files."""
+    :class:`~unisteer.errors.UserError`, the errors of damaged run files and a robot's (a CAN port
+    that is down, an arm that does not answer, a camera unplugged; the safety layer has stopped
+    the arm before it raises)."""
     from unisteer.adapt.checkpoint import CheckpointError
     from unisteer.adapt.metrics import MetricsError
     from unisteer.rl.journal import JournalError
+    from unisteer.robots.protocol import RobotError
 
-    return (UserError, CheckpointError, JournalError, MetricsError)
+    return (UserError, CheckpointError, JournalError, MetricsError, RobotError)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -143,6 +143,10 @@ def run_adapt(args: argparse.Namespace) -> int:
     cfg = build_config(args)
     mode = "" if cfg.obs_mode == "state" else f"-{cfg.obs_mode}"
     robot = getattr(args, "robot", None)
+    robot_options = _robot_options(cfg, robot, getattr(args, "robot_set", None))
+    policy = getattr(args, "policy", None)
+    if policy is not None:
+        _check_policy(policy, cfg)
     mode += f"-{robot}" if robot else ""
     mode += f"-{cfg.takeover_device}" if cfg.takeover_device else ""
     out = args.out or Path(args.runs) / "adapt" / f"{cfg.task}-{cfg.method}{mode}-seed{cfg.seed}"
@@ -159,6 +163,8 @@ def run_adapt(args: argparse.Namespace) -> int:
             progress=not args.no_progress,
             tensorboard=args.tensorboard,
             robot=robot,
+            robot_options=robot_options,
+            policy=policy,
         )
     except (RunDirError, FileExistsError) as err:
         raise UserError(one_line(err)) from None
@@ -177,6 +183,40 @@ def run_adapt(args: argparse.Namespace) -> int:
         )
     )
     return 0
+
+
+def _robot_options(cfg, robot: str | None, items: list[str] | None) -> dict[str, Any] | None:
+    """The real robot's ``--robot-set`` options, checked with ``cfg`` before anything is created
+    (``UserError``); None for no robot or a simulator behind the protocol."""
+    from unisteer.adapt.run import check_scene_run, is_scene
+
+    if robot is None or not is_scene(robot):
+        if items:
+            raise UserError("--robot-set configures a real robot: it needs --robot piper")
+        return None
+    from unisteer.robots.scene import check_scene_options, scene_options
+
+    options = parse_sets(items, known=scene_options(robot), flag="--robot-set", what=f"{robot} options")
+    try:
+        check_scene_run(cfg)
+        check_scene_options(robot, options)
+    except ValueError as err:
+        raise UserError(f"--robot {robot}: {one_line(err)}") from None
+    return options
+
+
+def _check_policy(path: Path, cfg) -> None:
+    """``UserError`` unless the policy directory loads and can drive ``cfg``'s observations."""
+    from unisteer.policies import FlowMatchingPolicy
+
+    try:
+        config = FlowMatchingPolicy.load(path).config
+    except (OSError, ValueError) as err:
+        raise UserError(f"--policy {path}: {one_line(err)}") from None
+    if config.use_images != (cfg.obs_mode == "image"):
+        reads = "cameras" if config.use_images else "the state vector"
+        raise UserError(f"--policy {path}: the policy reads {reads}; pass --obs-mode "
+                        f"{'image' if config.use_images else 'state'}")
 
 
 MODE_LABELS = {"initial": {"mode": "z = 0", "sample": "z ~ N(0, I)"}}
@@ -252,6 +292,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     from unisteer.adapt.config import METHODS, AdaptConfig
     from unisteer.human.devices import DEVICES
     from unisteer.policies.presets import PRESETS as POLICY_PRESETS
+    from unisteer.robots.scene import SCENES
     from unisteer.robots.sim import ROBOTS
 
     p = sub.add_parser("pretrain", help="fit the frozen base policy to a task's demonstrations")
@@ -312,9 +353,20 @@ def register(sub: argparse._SubParsersAction) -> None:
         "trains while the actor acts at 30 Hz real time (docs/async.md)",
     )
     a.add_argument(
-        "--robot", choices=sorted(ROBOTS), default=None,
+        "--robot", choices=sorted({*ROBOTS, *SCENES}), default=None,
         help="drive the task through the robot protocol and its safety layer (sim-piper: the simulator "
-        "with the Piper's limits; docs/real_robot.md); default: the simulator directly",
+        "with the Piper's limits; piper: the real arm on a real scene, with --obs-mode image, --human "
+        "DEVICE and --robot-set; docs/real_robot.md); default: the simulator directly",
+    )
+    a.add_argument(
+        "--robot-set", action="append", metavar="KEY=VALUE",
+        help="a real robot's option (JSON value): piper.<PiperConfig field>, cameras.side|wrist (an "
+        "OpenCV device or 'fake'), safety.<SafetyConfig field>, max_steps, operator (console)",
+    )
+    a.add_argument(
+        "--policy", type=_policy_dir, default=None,
+        help="the frozen base policy's directory (config.json + model.safetensors) instead of the "
+        "one adapt pretrains",
     )
     a.add_argument(
         "--human", choices=["simulated", *sorted(DEVICES)], default="simulated",

@@ -208,6 +208,26 @@ class RoundStats:
         return out
 
 
+def is_scene(robot: str) -> bool:
+    """Whether ``robot`` names a real robot (:data:`unisteer.robots.scene.SCENES`), not a simulator
+    behind the protocol."""
+    from unisteer.robots.scene import SCENES
+
+    return robot in SCENES
+
+
+def check_scene_run(cfg: AdaptConfig) -> None:
+    """``ValueError`` unless ``cfg`` can run on a real scene: image observations (a real scene has no
+    object poses) and no simulated human (it plans on the simulator): a person on a takeover device,
+    or a method without a human."""
+    if cfg.obs_mode != "image":
+        raise ValueError("a real robot is observed through its cameras: "
+                         "use obs_mode='image' (--obs-mode image)")
+    if cfg.uses_human and not cfg.takeover_device:
+        raise ValueError("the simulated human plans on the simulator: on a real robot a person takes over "
+                         "(--human DEVICE)")
+
+
 class RunBase:
     """One run of a method in ``run_dir`` (new, or resumed from its checkpoint with ``resume=True``).
 
@@ -215,9 +235,13 @@ class RunBase:
         cfg: the run's configuration.
         run_dir: where config.json, metrics.jsonl, checkpoint.pt and summary.json go.
         runs_dir: the shared cache of demonstrations and pretrained base policies.
-        policy: an already-loaded base policy (skips pretraining; tests use it).
+        policy: the base policy, already loaded or a policy directory (skips pretraining).
         robot: drive the task through the robot protocol and its safety layer, by a name of
-            :data:`unisteer.robots.sim.ROBOTS` (``"sim-piper"``); None drives the env directly.
+            :data:`unisteer.robots.sim.ROBOTS` (``"sim-piper"``: the simulator behind the protocol)
+            or of :data:`unisteer.robots.scene.SCENES` (``"piper"``: the real arm on a real scene,
+            whose operator resets it and labels success; image mode and a person on a takeover
+            device, or no human; the evaluations run on the scene too); None drives the env directly.
+        robot_options: the real robot's options (:func:`unisteer.robots.scene.scene_options`).
     """
 
     def __init__(
@@ -226,11 +250,12 @@ class RunBase:
         run_dir: Path,
         *,
         runs_dir: Path = Path("runs"),
-        policy: FlowMatchingPolicy | None = None,
+        policy: FlowMatchingPolicy | str | Path | None = None,
         resume: bool = False,
         progress: bool = True,
         tensorboard: bool = False,
         robot: str | None = None,
+        robot_options: dict[str, Any] | None = None,
     ) -> None:
         self.cfg = cfg
         self.run_dir = Path(run_dir)
@@ -240,24 +265,34 @@ class RunBase:
             raise FileExistsError(f"{self.run_dir} is not empty; pass resume=True (--resume) to continue it")
         # A resumed run's files are checked before anything is created or pretrained.
         ck = self._open_checkpoint() if resume else None
-        self.run_dir.mkdir(parents=True, exist_ok=True)
         if policy is None:
             self.policy_dir: str | None = str(
                 pretrain(cfg.pretrain_spec(), runs_dir=runs_dir, progress=progress)
             )
+            policy = FlowMatchingPolicy.load(self.policy_dir)
+        elif isinstance(policy, (str, Path)):  # a policy directory of the user's
+            self.policy_dir = str(policy)
             policy = FlowMatchingPolicy.load(self.policy_dir)
         else:
             self.policy_dir = None
         self.steered = steered_policy(cfg, policy)
         self.fingerprint = policy_fingerprint(policy)
         self.task_cls = task_class(cfg.task)
-        self.env = make(cfg.task, obs_mode=cfg.obs_mode, shift=cfg.shift, image_size=self.image_size)
         self.human = cfg.make_human(self.steered.horizon)
         self.robot = robot
-        if robot is not None:  # the same task through the robot protocol and its safety layer
+        self.scene = robot is not None and is_scene(robot)
+        if self.scene:  # the real arm: the operator resets the scene and labels success
+            from unisteer.robots.scene import SCENES
+
+            check_scene_run(cfg)
+            self.env = SCENES[robot](robot_options or {}, image_size=self.image_size)
+        else:
+            self.env = make(cfg.task, obs_mode=cfg.obs_mode, shift=cfg.shift, image_size=self.image_size)
+        if robot is not None and not self.scene:  # the same task through the robot protocol
             from unisteer.robots.sim import attach_robot
 
             self.env, self.human = attach_robot(robot, self.env, self.human)
+        self.run_dir.mkdir(parents=True, exist_ok=True)  # once the policy, human and robot are there
         self.state = LoopState()
         self._train_sums: dict[str, float] = {}
         self._train_count: dict[str, int] = {}
@@ -375,6 +410,7 @@ class RunBase:
                 n_trials=self.cfg.eval_trials,
                 progress=False,
                 policy_name=f"{name} ({mode})",
+                env=self.env if self.scene else None,  # a real scene: the operator sets each trial up
             )
         self.state.eval_seconds += time.perf_counter() - start
         rec = {

@@ -153,6 +153,7 @@ def evaluate(
     progress: bool = True,
     policy_name: str = "agent",
     image_size: int = 84,
+    env: Any | None = None,
     **env_overrides: Any,
 ) -> EvalReport:
     """Run the task's evaluation protocol with ``agent``.
@@ -169,20 +170,26 @@ def evaluate(
         progress: show a progress bar.
         policy_name: label for the report.
         image_size: camera resolution in image mode.
+        env: run the trials in this environment instead of a new simulator of the task (a real
+            scene, ``unisteer.robots.SceneEnv``: the operator sets each trial's placement up and
+            labels its success); it is not closed here, and ``shift``/``env_overrides`` do not apply.
         env_overrides: task config overrides passed to ``make`` (e.g. ``shift_scale=0.5``);
             ``action_noise`` defaults to the protocol's (pass 0 to evaluate without it).
     """
     cls = task_class(task)
     trials = trials if trials is not None else cls.eval_trials(seed=seed, n_trials=n_trials)
     env_overrides.setdefault("action_noise", cls.protocol.action_noise)
-    env = make(task, obs_mode=obs_mode, shift=shift, image_size=image_size, **env_overrides)
+    own = env is None
+    if own:
+        env = make(task, obs_mode=obs_mode, shift=shift, image_size=image_size, **env_overrides)
     report = EvalReport(task, policy_name, obs_mode, shift, cls.protocol.report_splits)
     out = Path(video_dir) if video_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
     for trial in tqdm(trials, desc=f"eval {task}", disable=not progress):
         report.trials.append(_run_trial(env, agent, trial, out))
-    env.close()
+    if own:
+        env.close()
     return report
 
 

@@ -6,8 +6,9 @@ driver: the Piper, or a simulator behind the protocol) that
 :func:`unisteer.envs.execute_chunk` and the adaptation loop's episode code drive:
 
 * ``reset(seed=, options=)`` holds the arm, shows the operator what to set up (the episode number
-  and, if the caller passes one, ``options["layout"]``: where to place the objects), waits until
-  they confirm the scene is reset, and returns ``(observation, info)``;
+  and, if the caller passes one, ``options["placement"]`` or ``options["layout"]``: where to place
+  the objects; the adaptation loop passes the task's placement, as it does to the simulator), waits
+  until they confirm the scene is reset, and returns ``(observation, info)``;
 * ``step_physics(target)`` sends one target ``(7,)`` through the safety layer (one control period,
   1/30 s) and asks the operator, without waiting, whether the task is done: a success ends the
   episode (``terminated``, reward 1); ``max_steps`` steps without one end it unsolved
@@ -27,11 +28,29 @@ import os
 import select
 import sys
 from collections import Counter, deque
+from dataclasses import dataclass
 from typing import IO, Any, Protocol
 
 import numpy as np
 
+from unisteer.robots.protocol import CONTROL_HZ, RobotError
 from unisteer.robots.safety import SafeRobot
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """The episode settings of a real scene (the counterpart of a task's config for the loop)."""
+
+    max_steps: int = 450
+    """Control steps per episode before it ends unsolved (450 = 15 s at 30 Hz)."""
+    control_hz: float = CONTROL_HZ
+    """Hz: one target per 1/control_hz s (the driver paces it)."""
+
+    def __post_init__(self) -> None:
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        if not self.control_hz > 0:
+            raise ValueError(f"control_hz must be > 0, got {self.control_hz}")
 
 
 class Operator(Protocol):
@@ -153,16 +172,27 @@ class SceneEnv:
     Args:
         safe: the connected robot behind its safety layer.
         operator: who resets the scene and labels success.
-        max_steps: control steps per episode before it ends unsolved (the task's time limit).
+        max_steps: control steps per episode before it ends unsolved (the task's time limit);
+            overrides ``config.max_steps``.
+        config: the scene's episode settings.
+        name: the scene's name in reports (evaluation trials, videos).
+        closers: called by :meth:`close` after the robot is disconnected (e.g. a simulated arm).
     """
 
-    def __init__(self, safe: SafeRobot, operator: Operator, *, max_steps: int) -> None:
-        if max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {max_steps}")
+    def __init__(self, safe: SafeRobot, operator: Operator, *, max_steps: int | None = None,
+                 config: SceneConfig | None = None, name: str = "scene",
+                 closers: list[Any] | None = None) -> None:
+        config = config or SceneConfig()
+        if max_steps is not None:
+            config = SceneConfig(max_steps=int(max_steps), control_hz=config.control_hz)
+        self.config = config
         self.safe = safe
         self.operator = operator
-        self.max_steps = int(max_steps)
+        self.max_steps = config.max_steps
+        self.name = name
+        self.closers = list(closers or [])
         self.episode = -1
+        self._last_obs: dict[str, np.ndarray] | None = None
         self.steps = 0
         self.done = True
         self.counts: Counter[str] = Counter()
@@ -176,7 +206,8 @@ class SceneEnv:
         ignored (a real scene is not seeded)."""
         self.safe.hold()
         self.episode += 1
-        layout = (options or {}).get("layout")
+        options = options or {}
+        layout = options.get("placement", options.get("layout"))
         self.operator.wait_reset(self.episode, layout)
         self.steps, self.done = 0, False
         self.counts["episodes"] += 1
@@ -203,7 +234,31 @@ class SceneEnv:
         return float(success), success, truncated, info
 
     def get_obs(self) -> dict[str, np.ndarray]:
-        return self.safe.observe()
+        """The robot's observation: ``{"state": (7,) float32 proprio, <camera>: (S, S, 3) uint8}``
+        (kept as the last one, for :meth:`render_camera`)."""
+        self._last_obs = self.safe.observe()
+        return self._last_obs
+
+    @property
+    def step_count(self) -> int:
+        """Control steps of the current episode."""
+        return self.steps
+
+    def render_camera(self, camera: str, size: int) -> np.ndarray:
+        """The camera's frame of the last observation, ``(size, size, 3)`` uint8 (what the
+        action-space learners record); ``RobotError`` if the camera gives another size."""
+        obs = self._last_obs if self._last_obs is not None else self.get_obs()
+        if camera not in obs:
+            cameras = sorted(k for k in obs if k != "state")
+            raise RobotError(f"{self.name}: no camera {camera!r} (it has {cameras})")
+        frame = obs[camera]
+        if frame.shape != (size, size, 3):
+            raise RobotError(f"{self.name}: camera {camera!r} gives {frame.shape}, the policy reads "
+                             f"{(size, size, 3)}: set the camera's size to the policy's image_size")
+        return frame
+
+    def state_vector(self) -> np.ndarray:
+        raise RobotError("a real scene has no object poses: adapt with --obs-mode image on a robot")
 
     def step(self, action: np.ndarray):
         reward, terminated, truncated, info = self.step_physics(action)
@@ -222,4 +277,8 @@ class SceneEnv:
 
     def close(self) -> None:
         self.operator.close()
-        self.safe.disconnect()
+        try:
+            self.safe.disconnect()
+        finally:
+            for close in self.closers:
+                close()

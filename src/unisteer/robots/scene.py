@@ -1,0 +1,131 @@
+"""Real robots the adaptation loop drives by name (``unisteer adapt --robot piper``).
+
+:data:`SCENES` maps a name to the function that builds its :class:`~unisteer.robots.episodes.SceneEnv`
+(driver, cameras, safety layer, operator) from the options of ``--robot-set KEY=VALUE``
+(:func:`scene_options` lists them with their defaults). :data:`OPERATORS` maps an operator name to
+its constructor. Nothing here imports a driver library until a scene is built.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, fields
+from typing import Any
+
+from unisteer.robots.episodes import ConsoleOperator, Operator, SceneConfig, SceneEnv, ScriptedOperator
+from unisteer.robots.safety import SafeRobot, SafetyConfig
+
+OPERATORS: dict[str, Callable[[], Operator]] = {
+    "console": ConsoleOperator,
+    "scripted": lambda: ScriptedOperator([]),  # a dry run: resets are instant, nothing succeeds
+}
+"""Who resets the scene and labels success (``--robot-set operator=NAME``)."""
+
+PIPER_DEFAULT_INTERFACE = "socketcan"
+"""``PiperConfig.interface``'s default (the robot's CAN)."""
+
+PIPER_CAMERAS = {"side": 0, "wrist": 1}
+"""The tasks' two cameras and the OpenCV device each opens by default (``/dev/video0``, ``1``);
+``"fake"`` is :class:`~unisteer.robots.cameras.FakeCamera` (a dry run)."""
+
+
+def _piper_fields() -> dict[str, Any]:
+    from unisteer.robots.piper import PiperConfig  # no SDK import: the dataclass only
+
+    return {f.name: v for f, v in zip(fields(PiperConfig), asdict(PiperConfig()).values(), strict=True)
+            if f.name != "calibration"}
+
+
+def scene_options(name: str) -> dict[str, Any]:
+    """The options ``--robot-set`` takes for the robot ``name``, with their defaults: ``piper.<f>``
+    (``PiperConfig`` fields), ``cameras.<side|wrist>`` (an OpenCV device index or path, or
+    ``"fake"``), ``safety.<f>`` (``SafetyConfig`` fields), ``max_steps`` (per episode),
+    ``operator`` (:data:`OPERATORS`) and ``virtual_arm`` (a dry run: a
+    :class:`~unisteer.robots.virtual_piper.VirtualPiper` answers in this process on python-can's
+    virtual bus, ``piper.interface`` set to ``virtual``). ``KeyError`` for an unknown robot."""
+    if name not in SCENES:
+        raise KeyError(f"unknown robot {name!r}; known: {sorted(SCENES)}")
+    return {
+        "piper": _piper_fields(),
+        "cameras": dict(PIPER_CAMERAS),
+        "safety": asdict(SafetyConfig()),
+        "max_steps": SceneConfig().max_steps,
+        "operator": "console",
+        "virtual_arm": False,
+    }
+
+
+def _merged(options: dict[str, Any], name: str) -> dict[str, Any]:
+    out = scene_options(name)
+    for key, value in options.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = {**out[key], **value}
+        else:
+            out[key] = value
+    return out
+
+
+def _camera(source: Any, size: int):
+    from unisteer.robots.cameras import FakeCamera, OpenCVCamera
+
+    return FakeCamera(size=size) if source == "fake" else OpenCVCamera(source, size=size)
+
+
+def _configs(options: dict[str, Any]) -> tuple[dict[str, Any], Any, SafetyConfig, SceneConfig]:
+    """The merged options and the ``PiperConfig``, ``SafetyConfig`` and ``SceneConfig`` they make;
+    ``ValueError`` on a bad option (nothing is opened)."""
+    from unisteer.robots.piper import PiperConfig
+
+    opts = _merged(options, "piper")
+    if opts["virtual_arm"]:
+        if opts["piper"].get("interface", "virtual") not in ("virtual", PIPER_DEFAULT_INTERFACE):
+            raise ValueError("virtual_arm answers on python-can's virtual bus: leave piper.interface alone")
+        opts["piper"] = {**opts["piper"], "interface": "virtual"}
+    if opts["operator"] not in OPERATORS:
+        raise ValueError(f"unknown operator {opts['operator']!r}; known: {sorted(OPERATORS)}")
+    try:
+        piper_config = PiperConfig(**opts["piper"])
+        limits = {k: tuple(v) if isinstance(v, list) else v for k, v in opts["safety"].items()}
+        safety = SafetyConfig(**limits)
+        scene = SceneConfig(max_steps=int(opts["max_steps"]))
+    except TypeError as err:
+        raise ValueError(str(err)) from None
+    return opts, piper_config, safety, scene
+
+
+def piper_scene(options: dict[str, Any], *, image_size: int) -> SceneEnv:
+    """The Piper (``PiperRobot`` over piper_sdk) with its cameras at ``image_size`` px behind the
+    safety layer, connected, and the operator: a :class:`SceneEnv`. ``ValueError`` on a bad option
+    (before anything is opened); the driver's and cameras' errors (``RobotError``) as they come."""
+    from unisteer.robots.piper import PiperRobot
+
+    opts, piper_config, safety, scene = _configs(options)
+    closers = []
+    if opts["virtual_arm"]:
+        from unisteer.robots.virtual_piper import VirtualPiper
+
+        closers.append(VirtualPiper(piper_config.can_name).start().close)
+    cameras = {key: _camera(src, image_size) for key, src in opts["cameras"].items()}
+    safe = SafeRobot(PiperRobot(piper_config, cameras=cameras), safety)
+    try:
+        safe.connect()
+    except BaseException:
+        for close in closers:
+            close()
+        raise
+    return SceneEnv(safe, OPERATORS[opts["operator"]](), config=scene, name="piper", closers=closers)
+
+
+SCENES: dict[str, Callable[..., SceneEnv]] = {"piper": piper_scene}
+"""Real robots by name (``unisteer adapt --robot NAME``): ``f(options, image_size=S) -> SceneEnv``."""
+
+CHECKS: dict[str, Callable[[dict[str, Any]], object]] = {"piper": _configs}
+"""Per robot: ``f(options)`` raising ``ValueError`` on a bad option, opening nothing."""
+
+
+def check_scene_options(name: str, options: dict[str, Any]) -> None:
+    """``ValueError`` unless ``options`` build valid configs for the robot ``name`` (nothing is
+    opened): what a command checks before it creates anything."""
+    if name not in CHECKS:
+        raise ValueError(f"unknown robot {name!r}; known: {sorted(SCENES)}")
+    CHECKS[name](options)

@@ -1,0 +1,102 @@
+"""``unisteer adapt --robot piper``: the whole adaptation loop on the real-robot path, against the
+simulated Piper on python-can's virtual bus (piper_sdk's real byte path), fake cameras, a scripted
+operator (resets the scene, labels success) and a scripted person on a takeover device."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+pytest.importorskip("piper_sdk")
+pytest.importorskip("can")
+
+from tests.adapt.test_takeover_device import ScriptedConfig, ScriptedDevice  # noqa: E402
+
+from unisteer.adapt.metrics import read_metrics  # noqa: E402
+from unisteer.adapt.pretrain import PretrainSpec, pretrain  # noqa: E402
+from unisteer.cli import main  # noqa: E402
+from unisteer.human.devices import DEVICES  # noqa: E402
+from unisteer.rl.journal import scan_journal  # noqa: E402
+from unisteer.robots import ScriptedOperator  # noqa: E402
+from unisteer.robots import scene as scene_module  # noqa: E402
+from unisteer.robots.virtual_piper import VirtualPiper  # noqa: E402
+
+pytestmark = pytest.mark.filterwarnings("ignore:The 'bustype' argument is deprecated:DeprecationWarning")
+
+
+@pytest.fixture(scope="module")
+def image_policy_dir(tmp_path_factory):
+    """A tiny image policy (2 demonstrations, 40 steps): the loop's wiring, not its learning."""
+    spec = PretrainSpec("pick_spoon", n_demos=2, steps=40, obs_mode="image")
+    return pretrain(spec, runs_dir=tmp_path_factory.mktemp("runs"), progress=False)
+
+
+def test_adapt_runs_on_the_piper_scene_with_an_operator_and_a_person(tmp_path, image_policy_dir, monkeypatch):
+    operators = []
+
+    def operator():  # every other episode succeeds at its 4th step, as the operator labels it
+        operators.append(ScriptedOperator([4, None] * 200))
+        return operators[-1]
+
+    monkeypatch.setitem(scene_module.OPERATORS, "scripted", operator)
+    monkeypatch.setitem(DEVICES, "scripted", (ScriptedDevice, ScriptedConfig))
+    out = tmp_path / "run"
+    sets = ["episodes_per_round=2", "warmup_episodes=1", "sft_updates_per_chunk=1", "utd_ratio=1",
+            "burst_updates=0", "eval_every_rounds=1000"]
+    robot = ["piper.can_name=piper-adapt", "piper.interface=virtual", "piper.paced=false",
+             "cameras.side=fake", "cameras.wrist=fake", "max_steps=12", "operator=scripted"]
+    with VirtualPiper("piper-adapt") as arm:
+        rc = main(["adapt", "--task", "pick_spoon", "--obs-mode", "image", "--budget", "40",
+                   "--out", str(out), "--no-progress", "--policy", str(image_policy_dir),
+                   "--robot", "piper", *[x for r in robot for x in ("--robot-set", r)],
+                   "--human", "scripted", *[x for s in sets for x in ("--set", s)]])
+        with arm.lock:
+            end_pose_commands = sum(1 for i, _ in arm.frames if i == 0x152)
+    assert rc == 0
+    (op,) = operators
+    evals = read_metrics(out, "eval")
+    assert len(evals) == 2  # the base policy's, then the adapted one's: on the scene
+    # 20 trials per mode, each an operator episode; the even ones succeed, so 10 of each 20
+    assert evals[0]["eval/mode/overall_trials"] == 20 and evals[0]["eval/mode/overall_successes"] == 10
+    assert evals[0]["eval/sample/overall_successes"] == 10
+    rounds = read_metrics(out, "round")
+    # scene episodes: the first evaluation's 40, the training episodes, then the last evaluation's 40
+    trained = sum(r["rollout/episodes"] for r in rounds)
+    assert trained > 0 and rounds[-1]["scene/episodes"] == 40 + trained and len(op.resets) == 80 + trained
+    assert rounds[-1]["safety/steps"] > 0 and end_pose_commands >= rounds[-1]["safety/steps"]
+    assert sum(r["rollout/pure_human"] for r in rounds) == len(rounds)  # the person's pure episodes
+    assert scan_journal(out / "demo_buffer.journal").rows > 0  # the person's corrections
+    # the operator saw each training episode's placement, as the simulator would have been given it
+    assert all(isinstance(layout, dict) and layout for _, layout in op.resets)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["policy_frozen"] and summary["policy_dir"]
+
+
+def test_a_piper_that_does_not_answer_is_one_line(tmp_path, image_policy_dir, capsys):
+    rc = main(["adapt", "--task", "pick_spoon", "--obs-mode", "image", "--method", "dsrl", "--out",
+               str(tmp_path / "run"), "--no-progress", "--policy", str(image_policy_dir), "--robot", "piper",
+               "--robot-set", "piper.can_name=nobody-here", "--robot-set", "piper.interface=virtual",
+               "--robot-set", "piper.connect_timeout_s=0.3", "--robot-set", "cameras.side=fake",
+               "--robot-set", "cameras.wrist=fake"])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.count("\n") == 0 and err.startswith("unisteer adapt: error:"), err
+    assert "nobody-here" in err or "answer" in err or "feedback" in err, err
+    assert not (tmp_path / "run").exists()  # nothing is created before the arm answers
+
+
+def test_a_dry_run_with_the_virtual_arm_in_the_process(tmp_path, image_policy_dir, monkeypatch):
+    """``--robot-set virtual_arm=true``: the simulated Piper answers inside the command's process
+    (python-can's virtual bus does not cross processes), so the documented dry run is one command."""
+    monkeypatch.setitem(scene_module.OPERATORS, "scripted", lambda: ScriptedOperator([3] * 200))
+    robot = ["virtual_arm=true", "piper.can_name=piper-dry", "piper.paced=false", "cameras.side=fake",
+             "cameras.wrist=fake", "max_steps=6", "operator=scripted"]
+    out = tmp_path / "run"
+    rc = main(["adapt", "--task", "pick_spoon", "--obs-mode", "image", "--method", "dsrl", "--budget", "6",
+               "--out", str(out), "--no-progress", "--policy", str(image_policy_dir), "--robot", "piper",
+               *[x for r in robot for x in ("--robot-set", r)], "--set", "episodes_per_round=1",
+               "--set", "warmup_episodes=1", "--set", "burst_updates=0", "--set", "utd_ratio=1"])
+    assert rc == 0
+    final = read_metrics(out, "eval")[-1]
+    assert final["eval/mode/overall_successes"] == 20  # every episode labelled a success at step 3
+    assert read_metrics(out, "round")[-1]["scene/successes"] >= 41
