@@ -7,6 +7,7 @@ import pytest
 
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.pretrain import pretrain
+from unisteer.adapt.run import RunBase
 from unisteer.policies import FlowMatchingPolicy
 
 
@@ -31,3 +32,10 @@ def default_base_policy_dir(runs_dir) -> Path:
     """The default base (the shipped generalist warmed up on the 30 pick_spoon demos; about a
     minute on a free core), for the tests of what the defaults claim."""
     return pretrain(AdaptConfig(task="pick_spoon").pretrain_spec(), runs_dir=runs_dir, progress=False)
+
+
+@pytest.fixture
+def no_evaluation(monkeypatch):
+    """No 20-trial protocol at all, for the tests that read no evaluation (the protocol's own tests
+    and tests/adapt/test_eval_modes.py cover it): each saves the base policy's two 20-trial runs."""
+    monkeypatch.setattr(RunBase, "_evaluate", lambda self, t0, base=False: {})

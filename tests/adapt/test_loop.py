@@ -20,8 +20,8 @@ SMALL = dict(
 """Small rounds and a light learner (the defaults' 20 updates per chunk and the burst are tested in
 test_learner_settings.py), so these tests stay fast."""
 NO_EVAL = {**SMALL, "eval_every_rounds": 1000}
-"""SMALL without the evaluation after each round (only the base policy's at the start), for the
-tests that read no evaluation."""
+"""SMALL without the evaluation after each round (only the base policy's at the start, which the
+``no_evaluation`` fixture of conftest.py skips too), for the tests that read no evaluation."""
 
 
 def _run(cfg, run_dir, policy, rounds=None, resume=False):
@@ -93,7 +93,7 @@ def test_unisteer_beats_dsrl_at_the_same_budget(tmp_path, default_base_policy_di
     assert all(u >= d + 0.25 for u, d in zip(finals["unisteer"], finals["dsrl"], strict=True)), finals
 
 
-def test_corrections_land_in_both_buffers_and_invert_back(tmp_path, base_policy):
+def test_corrections_land_in_both_buffers_and_invert_back(tmp_path, base_policy, no_evaluation):
     cfg = AdaptConfig(method="unisteer", total_env_steps=10_000, seed=1, **NO_EVAL)
     run = _run(cfg, tmp_path / "u", base_policy, rounds=1)
     rounds = read_metrics(tmp_path / "u", "round")
@@ -125,7 +125,7 @@ def test_corrections_land_in_both_buffers_and_invert_back(tmp_path, base_policy)
     assert (handled <= clamped + 1e-6).all()
 
 
-def test_dsrl_never_asks_the_human(tmp_path, base_policy):
+def test_dsrl_never_asks_the_human(tmp_path, base_policy, no_evaluation):
     cfg = AdaptConfig(method="dsrl", total_env_steps=10_000, seed=0, **NO_EVAL)
     run = _run(cfg, tmp_path / "d", base_policy, rounds=1)
     assert run.human is None and len(run.demo_buffer) == 0
@@ -141,7 +141,7 @@ def test_dsrl_never_asks_the_human(tmp_path, base_policy):
         ("rl_only", ["rl"]),
     ],
 )
-def test_schedule_order(tmp_path, base_policy, schedule, expected):
+def test_schedule_order(tmp_path, base_policy, schedule, expected, no_evaluation):
     cfg = AdaptConfig(
         method="unisteer",
         schedule=schedule,
@@ -177,7 +177,7 @@ def test_resume_continues_with_the_same_metrics(tmp_path, base_policy):
     assert strip(a) == strip(b)
 
 
-def test_a_killed_run_keeps_every_completed_correction(tmp_path, base_policy):
+def test_a_killed_run_keeps_every_completed_correction(tmp_path, base_policy, no_evaluation):
     cfg = AdaptConfig(method="unisteer", total_env_steps=10_000, seed=3, **NO_EVAL)
     run = Adaptation(cfg, tmp_path / "k", policy=base_policy, progress=False)
     run.run(max_rounds=1)  # checkpoint after round 1
@@ -242,7 +242,7 @@ def test_bad_config_raises(bad):
         AdaptConfig(**bad)
 
 
-def test_dagger_fine_tunes_a_copy_on_pure_human_rounds(tmp_path, base_policy):
+def test_dagger_fine_tunes_a_copy_on_pure_human_rounds(tmp_path, base_policy, no_evaluation):
     from unisteer.adapt import DAgger
     from unisteer.adapt.run import policy_fingerprint
 
@@ -263,7 +263,7 @@ def test_dagger_fine_tunes_a_copy_on_pure_human_rounds(tmp_path, base_policy):
         assert sum(data[f"a{i}"].shape[0] for i in range(n)) == rnd["human/steps"]
 
 
-def test_direct_supervision_has_no_noise_targets(tmp_path, base_policy):
+def test_direct_supervision_has_no_noise_targets(tmp_path, base_policy, no_evaluation):
     from unisteer.adapt.loop import NO_INVERSION
 
     cfg = AdaptConfig(method="unisteer", supervision="direct", total_env_steps=10_000, **NO_EVAL)

@@ -86,6 +86,9 @@ def test_console_operator_reads_enter_success_and_stop_from_a_pipe():
         _type_later(w, b"\n")
         op.wait_reset(0, "OOD 1")  # returns on the Enter typed after the prompt
         assert "episode 0: reset the scene (objects at layout OOD 1)" in out.getvalue()
+        _type_later(w, b"\n")
+        op.wait_reset(1, {"x": -0.0406, "y": 0.015, "tilt": 1})  # the task's placement, as the loop gives it
+        assert "episode 1: reset the scene (objects at x=-0.041, y=0.015, tilt=1)" in out.getvalue()
         assert op.poll_success() is False  # nothing typed since
         os.write(w, b"x\ns\n")
         assert op.poll_success() is True
@@ -96,11 +99,11 @@ def test_console_operator_reads_enter_success_and_stop_from_a_pipe():
         op.stop_requested = False
         os.write(w, b"q\n")  # a stop typed between episodes is not dropped with the other lines
         _type_later(w, b"\n")
-        op.wait_reset(1, None)
+        op.wait_reset(2, None)
         assert op.stop_requested
         os.close(w)
         with pytest.raises(EOFError):
-            op.wait_reset(2, None)
+            op.wait_reset(3, None)
     finally:
         op.stdin.close()
 

@@ -65,6 +65,14 @@ class Operator(Protocol):
     def close(self) -> None: ...
 
 
+def describe_layout(layout: Any) -> str:
+    """A placement for the operator: a dict of numbers as ``x=-0.041, y=0.015, yaw=0.359`` (the
+    task's placement keys: metres and radians in the task frame), anything else as ``str``."""
+    if isinstance(layout, dict):
+        return ", ".join(f"{k}={v:.3f}" if isinstance(v, float) else f"{k}={v}" for k, v in layout.items())
+    return f"layout {layout}"
+
+
 class ConsoleOperator:
     """An operator at a terminal: Enter (after the prompt) to start an episode, ``s`` + Enter during
     it for a success (``q`` + Enter, at any time, requests an emergency stop: :attr:`stop_requested`,
@@ -104,7 +112,7 @@ class ConsoleOperator:
 
     def wait_reset(self, episode: int, layout: Any | None) -> None:
         self._drain()  # an Enter (or anything) typed before this prompt does not start the episode
-        where = f" (objects at layout {layout})" if layout is not None else ""
+        where = f" (objects at {describe_layout(layout)})" if layout is not None else ""
         self._say(f"episode {episode}: reset the scene{where}, then press Enter; during the episode "
                   "type s + Enter when the task is done, q + Enter to stop the arm")
         while True:  # lines typed before the Enter (a stray "s") do not count for the episode either
