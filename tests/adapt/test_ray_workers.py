@@ -69,7 +69,23 @@ def test_two_workers_feed_one_learner_and_a_hung_worker_is_replaced(local_ray, b
     rounds = read_metrics(tmp_path / "run", "round")
     versions = [r["ray/weight_version"] for r in rounds]
     assert versions == sorted(versions) and rounds[-1]["ray/workers_replaced"] == 1
-    # each round grants its pure human trajectory (RoundStats refuses a pure one with policy chunks)
-    pure = [r["rollout/pure_human"] for r in rounds]
-    assert 1 <= sum(pure) <= len(rounds), pure
+    # the rounds' pure trajectories: never more than granted (the replaced worker's go back)
+    assert sum(r["rollout/pure_human"] for r in rounds) <= len(rounds)
     assert summary["policy_frozen"]
+
+
+def test_each_round_grants_its_pure_human_trajectory(local_ray, base_policy_dir, tmp_path, monkeypatch):
+    """Two workers, three rounds: the pure human trajectories the rounds grant run (RoundStats
+    refuses a pure episode with a policy chunk) and are counted, one per round at most."""
+    from unisteer.adapt.ray_workers import RayAdaptation, RayOptions
+
+    monkeypatch.setattr(RunBase, "_evaluate", lambda self, t0, base=False: {})
+    run = RayAdaptation(AdaptConfig(**TINY), tmp_path / "run", runs_dir=base_policy_dir.parent.parent,
+                        progress=False, options=RayOptions(num_workers=2, chunks_per_call=3))
+    try:
+        run.run(max_rounds=3)
+    finally:
+        run.close()
+    pure = [r["rollout/pure_human"] for r in read_metrics(tmp_path / "run", "round")]
+    assert len(pure) == 3 and 1 <= sum(pure) <= 3, pure
+    assert sum(run.pure_owed.values()) + run.pure_left + sum(pure) == 3  # every grant accounted for

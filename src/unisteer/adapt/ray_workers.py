@@ -28,8 +28,10 @@ Rounds, evaluations, checkpoints and the summary are :class:`~unisteer.adapt.run
 round ends when ``episodes_per_round`` episodes have finished across the workers (episodes still
 running carry over to the next round). Each round grants ``pure_human_per_round`` pure human
 trajectories, as the synchronous loop's rounds start with: the learner hands one grant with each
-call until the round's are given, and the worker makes the next episode it starts a pure one (a
-grant held by a worker that is replaced is lost; ``rollout/pure_human`` counts what ran).
+call until the round's are given, and the worker makes the next episode it starts a pure one. A
+worker that is replaced owes its grants that did not end in a finished pure episode (held, or its
+pure episode cut off with it): they go back to the round's (``rollout/pure_human`` counts what
+finished).
 Resuming restarts the workers on fresh episodes.
 """
 
@@ -255,6 +257,7 @@ class RayAdaptation(Adaptation):
         self.steps_done, self.busy_seconds = 0, 0.0  # update steps run, their wall time (s)
         self.versions_seen: list[int] = []  # the weight version each received chunk was acted with
         self.pure_left = 0  # pure human episodes of this round not granted yet
+        self.pure_owed: dict[int, int] = {}  # slot -> its grants not finished as pure episodes yet
 
     # ------------------------------------------------------------------ workers
     def _spawn(self, slot: int) -> None:
@@ -270,6 +273,7 @@ class RayAdaptation(Adaptation):
         warm = self.state.episodes < self.cfg.warmup_episodes
         grant = int(self.pure_left > 0)
         self.pure_left -= grant
+        self.pure_owed[slot] = self.pure_owed.get(slot, 0) + grant
         ref = self.workers[slot].collect.remote(self.options.chunks_per_call, self._weights_ref, warm=warm,
                                                 round_index=self.state.round, pure_grants=grant)
         self.inflight[ref] = slot
@@ -280,6 +284,7 @@ class RayAdaptation(Adaptation):
         import ray
 
         self.replaced += 1
+        self.pure_left += self.pure_owed.pop(slot, 0)  # its grants go back to the round's
         self.lost.append({"slot": slot, "incarnation": self.incarnations[slot], "why": why,
                           "env_steps": self.state.env_steps})
         for pending in (self.inflight, self.starting):
@@ -342,6 +347,8 @@ class RayAdaptation(Adaptation):
             st.episodes += 1
             rs.end_episode(success=ep["success"], human_chunks=ep["human_chunks"],
                            policy_chunks=ep["policy_chunks"], pure=ep["pure"])
+            if ep["pure"]:
+                self.pure_owed[batch["slot"]] -= 1
             if st.episodes >= cfg.warmup_episodes and not self.burst_done:
                 self.burst_done = True
                 if cfg.burst_updates and len(self.rl_buffer) and cfg.schedule != "sft_only":
