@@ -170,6 +170,9 @@ def test_report_numbers_are_exact(fabricated, tmp_path):
         and checks["unisteer_minus_dsrl"]["met"]
     )
     assert checks["unisteer_minus_dagger"]["met"] is None  # DAgger not run
+    assert checks["unisteer_minus_hg_dagger"]["met"] is None  # nor HG-DAgger
+    assert checks["human_steps_vs_dagger"]["met"] is None
+    assert checks["unisteer_ood"]["value"] == pytest.approx(2.5 / 3) and checks["unisteer_ood"]["met"]
     assert checks["pure_human_per_round"]["met"] is True
     assert checks["ood_above_dsrl"]["value"] == pytest.approx(2.5 / 3 - 0.5 / 3)
     assert checks["initial_in_range"]["met"] is True and summary["targets"]["all_met"] is None
@@ -246,6 +249,7 @@ def test_zero_noise_reference_is_a_column_and_a_check(fabricated, tmp_path):
     checks = {c["name"]: c for c in summary["targets"]["checks"]}
     u_avg = summary["unisteer"]["average"]["overall"]
     assert checks["unisteer_minus_zero_noise"]["value"] == pytest.approx(u_avg - 0.35)
+    assert checks["unisteer_minus_zero_noise"]["met"] is (u_avg - 0.35 >= 0.20)  # the 20 points
     md = (tmp_path / "results" / "table1.md").read_text()
     # one deterministic 20-trial evaluation each: 8/20 and, pooled over both tasks, 14/40
     assert "Base, z = 0 (no learning)" in md

@@ -175,12 +175,17 @@ class TargetsConfig:
     initial_range: tuple[float, float] = (0.10, 0.35)
     """The range the initial policy's average Overall should start in (the paper: 10-35 %)."""
     margin_over_baselines: float = 0.25
-    """UniSteer's lead over DSRL and over DAgger in average Overall (fraction; paper +0.35/+0.30)."""
+    """UniSteer's lead over DSRL, DAgger and HG-DAgger in average Overall (fraction; paper
+    +0.35/+0.30 over DSRL/DAgger)."""
     pure_human_per_round: float = 1.0
     """Most pure-human trajectories per round UniSteer may use on average (paper 0.98; DAgger 8)."""
     ood_margin: float = 0.25
     """"OOD well above DSRL's": UniSteer's mean OOD over the position-based tasks exceeds DSRL's by
     at least this (fraction)."""
+    unisteer_ood: float = 0.70
+    """UniSteer's mean OOD success over the position-based tasks (fraction)."""
+    zero_noise_margin: float = 0.20
+    """UniSteer's lead over the learning-free base policy decoded at z = 0 (average Overall)."""
 
 
 @dataclass

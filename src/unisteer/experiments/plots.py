@@ -34,11 +34,12 @@ METHOD_NAMES = {
     "unisteer": "UniSteer",
     "dsrl": "DSRL",
     "dagger": "DAgger",
+    "hg_dagger": "HG-DAgger",
     "initial": "Initial policy",
     "zero_noise": "Base, z = 0 (no learning)",
 }
 KIND_COLORS = {"model_only": "#4C72B0", "mixed": "#DD8452", "pure_human": "#C44E52"}
-METHOD_COLORS = {"unisteer": "#2CA02C", "dsrl": "#1F77B4", "dagger": "#D62728"}
+METHOD_COLORS = {"unisteer": "#2CA02C", "dsrl": "#1F77B4", "dagger": "#D62728", "hg_dagger": "#9467BD"}
 
 
 def plot_composition(

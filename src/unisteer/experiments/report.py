@@ -192,6 +192,17 @@ def check_targets(t1: dict[str, Any], preset: ExperimentPreset) -> dict[str, Any
     def diff(a: float | None, b: float | None) -> float | None:
         return None if a is None or b is None else a - b
 
+    def human_steps(method: str) -> float | None:
+        """Human control steps per run, mean over the tasks (None if a task lacks it)."""
+        per_task = t1.get("human", {}).get(method)
+        if not per_task:
+            return None
+        vals = [per_task[t]["human_steps"].mean for t in t1["tasks"] if t in per_task]
+        return sum(vals) / len(vals) if vals and None not in vals else None
+
+    def ratio(a: float | None, b: float | None) -> float | None:
+        return None if a is None or not b else a / b
+
     lo, hi = tg.initial_range
     u_php, d_php = php("unisteer"), php("dagger")
     checks = [
@@ -201,15 +212,21 @@ def check_targets(t1: dict[str, Any], preset: ExperimentPreset) -> dict[str, Any
                f">= {tg.unisteer_overall:.2f}", lambda v: v >= tg.unisteer_overall),
         *(_check(f"unisteer_minus_{base}", f"UniSteer minus {tb.METHOD_NAMES[base]} (average Overall)",
                  diff(avg("unisteer"), avg(base)), f">= {tg.margin_over_baselines:.2f}",
-                 lambda v: v >= tg.margin_over_baselines) for base in ("dsrl", "dagger")),
+                 lambda v: v >= tg.margin_over_baselines) for base in ("dsrl", "dagger", "hg_dagger")),
         _check("pure_human_per_round", "UniSteer pure-human trajectories per round"
                + ("" if d_php is None else f" (DAgger: {d_php:.2f})"), u_php,
                f"<= {tg.pure_human_per_round:g}", lambda v: v <= tg.pure_human_per_round),
         _check("unisteer_minus_zero_noise", "UniSteer minus the learning-free base policy at z = 0 "
-               "(average Overall)", diff(avg("unisteer"), avg(ZERO)), "> 0", lambda v: v > 0),
+               "(average Overall)", diff(avg("unisteer"), avg(ZERO)), f">= {tg.zero_noise_margin:.2f}",
+               lambda v: v >= tg.zero_noise_margin),
+        _check("unisteer_ood", "UniSteer mean OOD over the position-based tasks", ood_mean("unisteer"),
+               f">= {tg.unisteer_ood:.2f}", lambda v: v >= tg.unisteer_ood),
         _check("ood_above_dsrl", "UniSteer minus DSRL, mean OOD over the position-based tasks",
                diff(ood_mean("unisteer"), ood_mean("dsrl")), f">= {tg.ood_margin:.2f}",
                lambda v: v >= tg.ood_margin),
+        _check("human_steps_vs_dagger", "UniSteer's human control steps per run over DAgger's (mean "
+               "over the tasks)", ratio(human_steps("unisteer"), human_steps("dagger")), "< 1",
+               lambda v: v < 1),
     ]
     met = [c["met"] for c in checks]
     return {"checks": checks, "all_met": None if None in met else all(met)}
