@@ -260,3 +260,18 @@ def AdaptName(spec, task):  # noqa: N802 - the base policy's name for another ta
     from dataclasses import replace
 
     return replace(spec, task=task).name
+
+
+def test_figure3b_axes_name_their_x_quantity(fabricated, tmp_path, monkeypatch):
+    """The success curves' panels are labelled with what is on their x axis (env steps; wall-clock),
+    not with a method's legend entry."""
+    import matplotlib.axes
+
+    labels: list[str] = []
+    real = matplotlib.axes.Axes.set_xlabel
+    monkeypatch.setattr(matplotlib.axes.Axes, "set_xlabel",
+                        lambda self, text, *a, **k: (labels.append(text), real(self, text, *a, **k))[1])
+    plan, out = fabricated
+    build_report(plan, out, tmp_path / "results", command="unisteer experiment paper --preset fab")
+    assert "env steps (30 Hz)" in labels and "adaptation wall-clock (s, evaluation excluded)" in labels
+    assert not any(text.startswith(("UniSteer", "DSRL")) for text in labels), labels

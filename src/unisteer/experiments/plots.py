@@ -131,8 +131,8 @@ def plot_success_curves(
             lo, hi = pooled_interval(per_task, x_key, grid)
             effort = effort_per_run([r for runs in per_task.values() for r in runs])
             color = METHOD_COLORS.get(method)
-            label = f"{METHOD_NAMES.get(method, method)} (n={n}; {_effort_text(effort, 'run')})"
-            ax.plot(grid, 100 * mean, color=color, label=label)
+            legend = f"{METHOD_NAMES.get(method, method)} (n={n}; {_effort_text(effort, 'run')})"
+            ax.plot(grid, 100 * mean, color=color, label=legend)
             ax.fill_between(grid, 100 * lo, 100 * hi, color=color, alpha=0.2, linewidth=0)
             out[x_key][method] = {
                 "x": grid.tolist(),
