@@ -273,5 +273,21 @@ def test_figure3b_axes_name_their_x_quantity(fabricated, tmp_path, monkeypatch):
                         lambda self, text, *a, **k: (labels.append(text), real(self, text, *a, **k))[1])
     plan, out = fabricated
     build_report(plan, out, tmp_path / "results", command="unisteer experiment paper --preset fab")
-    assert "env steps (30 Hz)" in labels and "adaptation wall-clock (s, evaluation excluded)" in labels
+    assert {"env steps (30 Hz; 1 800 = one robot minute)", "human control steps (cumulative)",
+            "adaptation wall-clock (s, evaluation excluded)"} <= set(labels)
     assert not any(text.startswith(("UniSteer", "DSRL")) for text in labels), labels
+
+
+def test_curves_over_human_steps_and_the_time_to_80():
+    from pathlib import Path
+
+    from unisteer.experiments.aggregate import RunResult, eval_x, time_to
+
+    evals = [{"round": 0, "env_steps": 0}, {"round": 1, "env_steps": 900}, {"round": 3, "env_steps": 2700}]
+    rounds = [{"round": k, "human/steps": v} for k, v in ((1, 40), (2, 25), (3, 0))]
+    run = RunResult(Path("r"), {"config": {"seed": 0}}, evals, rounds)
+    assert eval_x(run, "env_steps").tolist() == [0, 900, 2700]
+    assert eval_x(run, "human_steps").tolist() == [0, 40, 65]  # the rounds up to each evaluation's
+    grid = np.array([0.0, 1.0, 2.0, 3.0])
+    assert time_to(grid, np.array([0.1, 0.5, 0.8, 0.9]), 0.8) == 2.0
+    assert time_to(grid, np.array([0.1, 0.5, 0.7, 0.79]), 0.8) is None

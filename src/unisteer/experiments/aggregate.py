@@ -336,16 +336,30 @@ def pure_human_per_round(runs: Sequence[RunResult]) -> Stat:
     return stat(r.summary["pure_human_per_round"] for r in runs)
 
 
+HUMAN_STEPS_X = "human_steps"
+"""The x key of a curve over the human's cumulative control steps (from the round records)."""
+
+
+def eval_x(run: RunResult, x_key: str) -> np.ndarray:
+    """Each evaluation's x: an eval record's field (``env_steps``, ``train_seconds``), or with
+    :data:`HUMAN_STEPS_X` the human control steps of the rounds up to that evaluation's round."""
+    if x_key != HUMAN_STEPS_X:
+        return np.asarray([e[x_key] for e in run.evals], np.float64)
+    per_round = {int(r["round"]): float(r.get("human/steps") or 0.0) for r in run.rounds}
+    return np.asarray([sum(v for k, v in per_round.items() if k <= int(e.get("round", 0)))
+                       for e in run.evals], np.float64)
+
+
 def success_curve(run: RunResult, x_key: str) -> tuple[np.ndarray, np.ndarray]:
-    """``(x, overall)`` of every evaluation of ``run`` (x: ``env_steps`` or ``train_seconds``)."""
-    x = np.asarray([e[x_key] for e in run.evals], np.float64)
+    """``(x, overall)`` of every evaluation of ``run`` (x: see :func:`eval_x`)."""
+    x = eval_x(run, x_key)
     y = np.asarray([e["eval/overall"] for e in run.evals], np.float64)
     return x, y
 
 
 def count_curve(run: RunResult, x_key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(x, successes, trials)`` of every evaluation's headline Overall (legacy records: 20 trials)."""
-    x = np.asarray([e[x_key] for e in run.evals], np.float64)
+    x = eval_x(run, x_key)
     c = [eval_counts(e, "overall", method=run.method) for e in run.evals]
     if any(v is None for v in c):
         raise ValueError(f"{run.run_dir}: an evaluation record has no Overall success")
@@ -393,6 +407,12 @@ def average_curve(
         return np.full_like(grid, math.nan), np.full_like(grid, math.nan), 0
     std = curves.std(axis=0, ddof=1) if len(curves) > 1 else np.zeros_like(grid)
     return curves.mean(axis=0), std, len(curves)
+
+
+def time_to(grid: np.ndarray, mean: np.ndarray, level: float) -> float | None:
+    """The first grid point where the mean curve reaches ``level`` (None if it never does)."""
+    hit = np.nonzero(np.asarray(mean) >= level - 1e-12)[0]
+    return float(grid[hit[0]]) if len(hit) else None
 
 
 # ---------------------------------------------------------------------- learning diagnostics

@@ -23,11 +23,14 @@ import numpy as np  # noqa: E402
 
 from unisteer.experiments.aggregate import (  # noqa: E402
     COMPOSITION,
+    HUMAN_STEPS_X,
     RunResult,
     average_curve,
     composition_per_round,
+    eval_x,
     human_effort,
     pooled_interval,
+    time_to,
 )
 
 METHOD_NAMES = {
@@ -104,20 +107,21 @@ def plot_success_curves(
     ``{x_key: {method: {"x", "mean", "std", "lo", "hi", "n_seeds", "human_per_run"}}}`` (``lo`` /
     ``hi``: the pooled 95 % Wilson band)."""
     panels = (
-        ("env_steps", "env steps (30 Hz)"),
+        ("env_steps", "env steps (30 Hz; 1 800 = one robot minute)"),
+        (HUMAN_STEPS_X, "human control steps (cumulative)"),
         ("train_seconds", "adaptation wall-clock (s, evaluation excluded)"),
     )
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), sharey=True)
+    fig, axes = plt.subplots(1, len(panels), figsize=(15, 3.6), sharey=True)
     out: dict[str, dict[str, dict[str, list[float]]]] = {}
     for ax, (x_key, label) in zip(axes, panels, strict=True):
         out[x_key] = {}
         xmax = max(
             (
-                e[x_key]
+                float(eval_x(r, x_key).max())
                 for per_task in by_method.values()
                 for runs in per_task.values()
                 for r in runs
-                for e in r.evals
+                if r.evals
             ),
             default=1.0,
         )
@@ -142,6 +146,7 @@ def plot_success_curves(
                 "hi": hi.tolist(),
                 "n_seeds": n,
                 "human_per_run": effort,
+                "time_to_80": time_to(grid, mean, 0.8),
             }
         ax.set_xlabel(label)
         ax.grid(alpha=0.3)
