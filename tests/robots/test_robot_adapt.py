@@ -100,3 +100,11 @@ def test_a_dry_run_with_the_virtual_arm_in_the_process(tmp_path, image_policy_di
     final = read_metrics(out, "eval")[-1]
     assert final["eval/mode/overall_successes"] == 20  # every episode labelled a success at step 3
     assert read_metrics(out, "round")[-1]["scene/successes"] >= 41
+
+
+def test_a_policy_that_reads_other_observations_is_one_line(tmp_path, image_policy_dir, capsys):
+    out = tmp_path / "run"
+    rc = main(["adapt", "--task", "pick_spoon", "--out", str(out), "--policy", str(image_policy_dir)])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.count("\n") == 0 and "reads cameras; pass --obs-mode image" in err, err
+    assert not out.exists()
