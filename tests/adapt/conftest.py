@@ -39,3 +39,19 @@ def no_evaluation(monkeypatch):
     """No 20-trial protocol at all, for the tests that read no evaluation (the protocol's own tests
     and tests/adapt/test_eval_modes.py cover it): each saves the base policy's two 20-trial runs."""
     monkeypatch.setattr(RunBase, "_evaluate", lambda self, t0, base=False: {})
+
+
+@pytest.fixture
+def few_eval_trials(monkeypatch):
+    """The runs' evaluations are the real protocol's code on 3 of its 20 trials (0, 9 and 18: two
+    ID placements and an OOD one), for the tests that check how evaluations are run and recorded,
+    not what they measure."""
+    import unisteer.adapt.run as run_module
+    from unisteer.envs import task_class
+
+    real = run_module.evaluate
+
+    def three_trials(task, agent, **kw):
+        return real(task, agent, **{**kw, "trials": task_class(task).eval_trials(seed=kw["seed"])[::9]})
+
+    monkeypatch.setattr(run_module, "evaluate", three_trials)

@@ -90,17 +90,10 @@ def test_eval_config_is_validated(bad):
         AdaptConfig(**bad)
 
 
-def test_evaluations_change_no_update(tmp_path, base_policy, monkeypatch):
+def test_evaluations_change_no_update(tmp_path, base_policy, few_eval_trials):
     """Evaluating after every round or only at the end leaves every round record the same (timing
     aside): the evaluations use their own environments and generators. ``unisteer demo`` relies on
-    it to evaluate before and after only. The evaluations are the real protocol's code on its first
-    trials 0, 9 and 18 (two ID placements and an OOD one), to stay fast."""
-    real = run_module.evaluate
-
-    def first_trials(task, agent, **kw):
-        return real(task, agent, **{**kw, "trials": task_class(task).eval_trials(seed=kw["seed"])[::9]})
-
-    monkeypatch.setattr(run_module, "evaluate", first_trials)
+    it to evaluate before and after only. (The protocol's code on 3 of its trials, to stay fast.)"""
     small = {**SMALL, "episodes_per_round": 2, "warmup_episodes": 1}
     records = {}
     for every in (1, 1000):

@@ -33,7 +33,7 @@ def _run(cfg, run_dir, policy, rounds=None, resume=False):
     return run
 
 
-def test_dsrl_learns_only_in_noise_space(tmp_path, base_policy):
+def test_dsrl_learns_only_in_noise_space(tmp_path, base_policy, few_eval_trials):
     """Adaptation moves the actor and the critics -- the actor's noise for a fixed state changes and
     the critic's TD loss falls -- while the base policy stays bit-identical, so the chunk decoded
     from a fixed noise does not change. (That success rises is tested where steering is the only
@@ -162,7 +162,7 @@ def test_schedule_order(tmp_path, base_policy, schedule, expected, no_evaluation
     assert all(group == expected for group in calls), calls[:5]
 
 
-def test_resume_continues_with_the_same_metrics(tmp_path, base_policy):
+def test_resume_continues_with_the_same_metrics(tmp_path, base_policy, few_eval_trials):
     cfg = AdaptConfig(method="unisteer", total_env_steps=10_000, seed=2, **SMALL)
     _run(cfg, tmp_path / "straight", base_policy, rounds=2)
     _run(cfg, tmp_path / "pieces", base_policy, rounds=1)
