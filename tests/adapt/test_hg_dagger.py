@@ -25,7 +25,7 @@ TINY = dict(
 )
 
 
-def test_hg_dagger_takes_over_in_learner_rollouts_and_fine_tunes(tmp_path, base_policy):
+def test_hg_dagger_takes_over_in_learner_rollouts_and_fine_tunes(tmp_path, base_policy, no_evaluation):
     cfg = AdaptConfig(**TINY)
     run = HGDAgger(cfg, tmp_path / "hg", policy=base_policy, progress=False)
     before = policy_fingerprint(run.learner)
@@ -49,7 +49,7 @@ def test_hg_dagger_takes_over_in_learner_rollouts_and_fine_tunes(tmp_path, base_
         assert hasattr(agent, "act_chunk")
 
 
-def test_a_killed_hg_dagger_run_keeps_its_takeovers_and_resumes(tmp_path, base_policy):
+def test_a_killed_hg_dagger_run_keeps_its_takeovers_and_resumes(tmp_path, base_policy, no_evaluation):
     cfg = AdaptConfig(**{**TINY, "dagger_steps_per_round": 20})
     run = HGDAgger(cfg, tmp_path / "k", policy=base_policy, progress=False)
     run.run(max_rounds=1)  # checkpoint after round 1
