@@ -10,6 +10,7 @@ import torch
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.loop import Adaptation
 from unisteer.adapt.metrics import read_metrics
+from unisteer.adapt.run import RunBase
 
 SMALL = dict(task="pick_spoon", base="task", episodes_per_round=4, warmup_episodes=2, eval_every_rounds=1)
 TIED = dict(
@@ -37,7 +38,9 @@ def tied_run(tmp_path_factory, runs_dir, base_policy_dir):
     calls = []
     chunk_update = run._update
     run._update = lambda: (calls.append(1), chunk_update())[1]
-    run.run(max_rounds=1)
+    with pytest.MonkeyPatch.context() as mp:  # no test here reads an evaluation: skip the protocol
+        mp.setattr(RunBase, "_evaluate", lambda self, t0, base=False: {})
+        run.run(max_rounds=1)
     run.close()
     return run, run_dir, len(calls)
 
