@@ -55,3 +55,19 @@ def test_runner_log_names_paths_relative_to_the_working_directory(tmp_path, monk
     assert portable(msg) == "DemoStoreError: runs/demos/x/episode_000000.parquet: corrupt; moved . aside"
     assert portable("/elsewhere/file: bad") == "/elsewhere/file: bad"  # only this directory's prefix
     assert portable(None) is None
+
+
+def test_the_results_page_log_names_no_path_of_the_machine(tmp_path, monkeypatch):
+    from unisteer.experiments.report import _copy_raw
+
+    monkeypatch.chdir(tmp_path)
+    out, results = tmp_path / "exp", tmp_path / "results"
+    out.mkdir()
+    results.mkdir()
+    error = f"X: {tmp_path.resolve()}/runs/demos/s: bad"
+    rec = {"status": "failed", "run_dir": "runs/a/b/seed0", "error": error}
+    (out / RUNNER_LOG).write_text(json.dumps(rec) + "\n")
+    plan = build_plan(get_preset("quick", tasks=("pick_spoon",), methods=("dsrl",), seeds=(0,)))
+    _copy_raw(plan, out, results)
+    (copied,) = [json.loads(x) for x in (results / RUNNER_LOG).read_text().splitlines()]
+    assert copied["error"] == "X: runs/demos/s: bad" and copied["run_dir"] == rec["run_dir"]

@@ -45,7 +45,7 @@ from unisteer.experiments.inversion_table import collect_corrections, inversion_
 from unisteer.experiments.plan import Cell, Plan
 from unisteer.experiments.plots import effort_per_round, plot_composition, plot_success_curves
 from unisteer.experiments.reference import zero_noise_reference
-from unisteer.experiments.runner import RUNNER_LOG
+from unisteer.experiments.runner import RUNNER_LOG, portable
 
 ZERO = "zero_noise"
 """Table 1's learning-free reference column: the base policy decoded from z = 0."""
@@ -288,8 +288,10 @@ def _copy_raw(plan: Plan, out: Path, results: Path) -> None:
         dst.mkdir(parents=True, exist_ok=True)
         for name in RAW_FILES:
             shutil.copy2(src / name, dst / name)
-    if (out / RUNNER_LOG).exists():
-        shutil.copy2(out / RUNNER_LOG, results / RUNNER_LOG)
+    if (out / RUNNER_LOG).exists():  # a results page names no path of the machine that made it
+        recs = [json.loads(line) for line in (out / RUNNER_LOG).read_text().splitlines() if line.strip()]
+        lines = [json.dumps({**r, "error": portable(r.get("error"))}) for r in recs]
+        (results / RUNNER_LOG).write_text("".join(line + "\n" for line in lines))
 
 
 def runtime(out: Path) -> dict[str, Any]:
