@@ -9,7 +9,7 @@ its constructor. Nothing here imports a driver library until a scene is built.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, fields
+from dataclasses import asdict
 from typing import Any
 
 from unisteer.robots.episodes import ConsoleOperator, Operator, SceneConfig, SceneEnv, ScriptedOperator
@@ -32,8 +32,7 @@ PIPER_CAMERAS = {"side": 0, "wrist": 1}
 def _piper_fields() -> dict[str, Any]:
     from unisteer.robots.piper import PiperConfig  # no SDK import: the dataclass only
 
-    return {f.name: v for f, v in zip(fields(PiperConfig), asdict(PiperConfig()).values(), strict=True)
-            if f.name != "calibration"}
+    return {k: v for k, v in asdict(PiperConfig()).items() if k != "calibration"}
 
 
 def scene_options(name: str) -> dict[str, Any]:
