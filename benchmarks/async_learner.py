@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from machine import machine_info, machine_line
+from machine import cpu_times, machine_info, machine_line, steal_fraction
 from unisteer.adapt.async_loop import AsyncAdaptation, AsyncOptions
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.loop import Adaptation
@@ -88,15 +88,15 @@ def period_stats(periods: list[float], boundary: list[bool], takeover: list[bool
 
 
 def one_run(kind: str, cfg: AdaptConfig, policy: FlowMatchingPolicy, base_eval: dict[str, Any] | None,
-            workdir: Path, *, evaluate: bool,
-            policy_dir: Path) -> tuple[dict[str, Any], dict[str, Any] | None]:
+            workdir: Path, *, evaluate: bool, policy_dir: Path,
+            freeze_gc: bool = True) -> tuple[dict[str, Any], dict[str, Any] | None]:
     """One run of ``kind`` (``async``, ``sync``, ``sync-paced``, ``no-learner``, ``ray-1worker``:
     the module's docstring); returns its row and the base evaluation (run by the
     first evaluated run, reused by the others: the same frozen policy and protocol). Without
     ``evaluate`` no evaluation runs at all (a jitter-only row)."""
     run_dir = workdir / f"{kind}-seed{cfg.seed}"
     shutil.rmtree(run_dir, ignore_errors=True)
-    load_before = list(os.getloadavg())
+    load_before, cpu_before = list(os.getloadavg()), cpu_times()
     if kind == "sync":
         run = Adaptation(cfg, run_dir, policy=policy, progress=False)
     elif kind == "ray-1worker":
@@ -107,7 +107,8 @@ def one_run(kind: str, cfg: AdaptConfig, policy: FlowMatchingPolicy, base_eval: 
     else:
         lag = 0 if kind == "sync-paced" else None
         run = AsyncAdaptation(cfg, run_dir, policy=policy, progress=False,
-                              options=AsyncOptions(pace_hz=CONTROL_HZ, max_lag_chunks=lag))
+                              options=AsyncOptions(pace_hz=CONTROL_HZ, max_lag_chunks=lag,
+                                                   freeze_gc=freeze_gc))
     if not evaluate:
         run._evaluate = lambda t0, base=False: {}
     elif base_eval is not None:  # the base policy's evaluation, already measured
@@ -122,10 +123,11 @@ def one_run(kind: str, cfg: AdaptConfig, policy: FlowMatchingPolicy, base_eval: 
     first = summary["initial"] if evaluate else None
     final = summary["final"] if evaluate else {}
     row: dict[str, Any] = {
-        "kind": kind, "method": cfg.method, "seed": cfg.seed, "env_steps": summary["env_steps"],
+        "kind": kind, "method": cfg.method, "seed": cfg.seed,
+        "gc_freeze": freeze_gc and kind not in ("sync", "ray-1worker"), "env_steps": summary["env_steps"],
         "robot_seconds": summary["env_steps"] / CONTROL_HZ, "wall_seconds": wall,
         "eval_seconds": run.state.eval_seconds, "loadavg_before": load_before,
-        "loadavg_after": list(os.getloadavg()),
+        "loadavg_after": list(os.getloadavg()), "cpu_steal": steal_fraction(cpu_before, cpu_times()),
         "success_final": final.get("eval/overall"),
         "success_final_mode": final.get("eval/mode/overall"),
         "success_final_sample": final.get("eval/sample/overall"),
@@ -174,29 +176,32 @@ def fmt(v: Any, spec: str = ".1f") -> str:
 def table(rows: list[dict[str, Any]], machine: dict[str, Any]) -> list[str]:
     lines = [
         f"Machine: {machine_line(machine)}, "
-        f"{machine['threads']} torch thread(s); shared with other users: load average per run below.",
+        f"{machine['threads']} torch thread(s); shared with other users: load average and the "
+        "hypervisor's CPU steal per run below.",
         f"Target: p99 control period <= {TARGET_MS:.1f} ms (1.2 x 33.3 ms at {CONTROL_HZ:g} Hz). "
         "'loop': every period but those holding the simulated human's planning of a takeover chunk.",
         "",
         "| run | seed | robot s | wall s | p50 ms | p99 ms | loop p99 | in-chunk p99 | policy boundary p99 "
         "| takeover p99 | loop > target | updates/s | upd/busy s | done/credited | success base -> final "
-        "| load 1-min |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| load 1-min | steal % |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
+        label = f"{r['kind']} ({r['method']}{'' if r.get('gc_freeze', True) else ', no gc freeze'})"
         done = (f"{r['update_steps']}/{r['credited_steps']}" if "update_steps" in r
                 else f"{r['sac_updates']} SAC")
         ups = r.get("updates_per_s", r.get("sac_updates_per_s"))
         success = (f"{fmt(r['success_base'], '.2f')} -> {fmt(r['success_final'], '.2f')}"
                    if r["success_final"] is not None else "-")
         lines.append(
-            f"| {r['kind']} ({r['method']}) | {r['seed']} | {r['robot_seconds']:.0f} "
+            f"| {label} | {r['seed']} | {r['robot_seconds']:.0f} "
             f"| {r['wall_seconds']:.0f} | {fmt(r.get('p50_ms'))} | {fmt(r.get('p99_ms'))} "
             f"| {fmt(r.get('loop_p99_ms'))} | {fmt(r.get('within_p99_ms'))} "
             f"| {fmt(r.get('boundary_p99_ms'))} "
             f"| {fmt(r.get('takeover_p99_ms'))} | {fmt(r.get('loop_over_target'), '.3f')} "
             f"| {fmt(ups)} | {fmt(r.get('updates_per_busy_s'))} | {done} | {success} "
-            f"| {r['loadavg_before'][0]:.1f} -> {r['loadavg_after'][0]:.1f} |")
+            f"| {r['loadavg_before'][0]:.1f} -> {r['loadavg_after'][0]:.1f} "
+            f"| {fmt(None if r.get('cpu_steal') is None else 100 * r['cpu_steal'])} |")
     return lines
 
 
@@ -213,10 +218,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--jitter-only", action="store_true",
                    help="only the jitter rows (and an async UniSteer one at the jitter budget)")
     p.add_argument("--jitter-repeats", type=int, default=1, help="repeat the jitter rows this many times")
+    p.add_argument("--kinds", default="async,dsrl,sync-paced,no-learner,ray-1worker",
+                   help="which jitter rows to run (comma-separated; 'dsrl' is the async DSRL row)")
+    p.add_argument("--no-gc-freeze", action="store_true",
+                   help="run the asynchronous rows with AsyncOptions.freeze_gc=False (the A/B of the freeze)")
     p.add_argument("--runs", type=Path, default=Path("runs"), help="cache of demos and base policies")
     p.add_argument("--out", type=Path, default=Path("docs/results/async"))
     p.add_argument("--threads", type=int, default=1, help="torch threads (the learner's and the actor's)")
     args = p.parse_args(argv)
+    kinds = set(args.kinds.split(","))
+    known = {"async", "dsrl", "sync-paced", "no-learner", "ray-1worker"}
+    if not kinds <= known:
+        p.error(f"--kinds: unknown {sorted(kinds - known)}; known {sorted(known)}")
+    if args.skip_ray:
+        kinds.discard("ray-1worker")
     torch.set_num_threads(args.threads)
     base_cfg = AdaptConfig(task=args.task, method=args.method, total_env_steps=args.budget,
                            eval_every_rounds=1000, **PINNED)
@@ -235,14 +250,13 @@ def main(argv: list[str] | None = None) -> int:
                     plan.append(("sync", cfg, True))
             if i == 0:  # the jitter-only rows (no evaluation): a shorter budget, one seed
                 short = _with(cfg, learner="async", total_env_steps=args.jitter_budget, warmup_episodes=1)
+                jitter = [("async", short, args.jitter_only and "async" in kinds),
+                          ("async", _with(short, method="dsrl"), "dsrl" in kinds),
+                          ("sync-paced", short, "sync-paced" in kinds),
+                          ("no-learner", _with(short, warmup_episodes=10**6), "no-learner" in kinds),
+                          ("ray-1worker", _with(short, learner="sync"), "ray-1worker" in kinds)]
                 for _ in range(args.jitter_repeats):  # interleaved, so that load drifts hit every kind
-                    if args.jitter_only:
-                        plan.append(("async", short, False))
-                    plan.append(("async", _with(short, method="dsrl"), False))
-                    plan.append(("sync-paced", short, False))
-                    plan.append(("no-learner", _with(short, warmup_episodes=10**6), False))
-                    if not args.skip_ray:
-                        plan.append(("ray-1worker", _with(short, learner="sync"), False))
+                    plan += [(kind, c, False) for kind, c, wanted in jitter if wanted]
         for kind, cfg, evaluate in plan:
             if kind == "ray-1worker":  # Ray runs only for its rows: its idle processes load no other
                 import ray
@@ -253,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
             if kind != "sync":  # the async loop sets its own; the others run with Python's default
                 sys.setswitchinterval(0.005)
             row, base_eval = one_run(kind, cfg, policy, base_eval, Path(tmp), evaluate=evaluate,
-                                     policy_dir=policy_dir)
+                                     policy_dir=policy_dir, freeze_gc=not args.no_gc_freeze)
             rows.append(row)
             if kind == "ray-1worker":
                 ray.shutdown()

@@ -35,6 +35,24 @@ def machine_info(threads: object) -> dict[str, object]:
     }
 
 
+def cpu_times() -> list[int] | None:
+    """The machine's cumulative CPU times from ``/proc/stat`` (clock ticks: user, nice, system, idle,
+    iowait, irq, softirq, steal, ...), or None where there is no ``/proc/stat``."""
+    try:
+        return [int(x) for x in Path("/proc/stat").read_text().splitlines()[0].split()[1:]]
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+def steal_fraction(before: list[int] | None, after: list[int] | None) -> float | None:
+    """The share of the CPUs' time between two :func:`cpu_times` that the hypervisor gave to other
+    machines ("steal"), or None if either is missing."""
+    if before is None or after is None or len(before) < 8 or len(after) < 8:
+        return None
+    total = sum(after[:8]) - sum(before[:8])
+    return (after[7] - before[7]) / total if total > 0 else None
+
+
 def machine_line(machine: Mapping[str, object] | str) -> str:
     """One line for a results page from a :func:`machine_info` block: ``<cpu>, <n> logical CPUs,
     torch <version>`` (a string, as older result files recorded the machine, is returned as it is)."""

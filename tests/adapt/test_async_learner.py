@@ -3,6 +3,7 @@ they are acknowledged, and a run through ``AsyncAdaptation`` (no timed assertion
 
 from __future__ import annotations
 
+import gc
 import sys
 import threading
 import time
@@ -151,14 +152,16 @@ def test_async_run_learns_while_acting_journals_before_ack_and_keeps_the_utd(tmp
 
     run._execute, run.learner.steps["rl"] = execute, rl_step
     before = [p.detach().clone() for p in run.agent.actor.parameters()]
-    interval, seen = sys.getswitchinterval(), []
+    interval, seen, frozen = sys.getswitchinterval(), [], []
     real_round = run._play_round
-    run._play_round = lambda rs, bar: (seen.append(sys.getswitchinterval()), real_round(rs, bar))
+    run._play_round = lambda rs, bar: (seen.append(sys.getswitchinterval()),
+                                       frozen.append(gc.get_freeze_count()), real_round(rs, bar))
     try:
         summary = run.run()
     finally:
         run.close()
     assert seen and set(seen) == {LAG1.switch_interval_s} and sys.getswitchinterval() == interval
+    assert min(frozen) > 0 and gc.get_freeze_count() == 0  # what the run built is frozen, then released
     assert any(during) and not all(during)  # the learner updated while the robot moved (and not only)
     rounds = read_metrics(tmp_path / "run", "round")
     n = sum(r["human/chunks"] for r in rounds)

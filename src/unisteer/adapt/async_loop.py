@@ -22,6 +22,7 @@ while more credits are queued); ``None`` never waits, as on a robot.
 
 from __future__ import annotations
 
+import gc
 import sys
 import threading
 from collections.abc import Callable
@@ -65,6 +66,12 @@ class AsyncOptions:
     how long the control thread may wait for the interpreter lock while the learner holds it.
     Python's 5 ms default doubled UniSteer's p99 control period on the shared 2-core machine
     (docs/async.md); ``None`` leaves it as it is."""
+    freeze_gc: bool = True
+    """Move every object alive when the run starts out of the garbage collector's scans
+    (``gc.collect(); gc.freeze()``; ``gc.unfreeze()`` after): the modules, torch and the built run
+    are some 300 000 long-lived objects, and a full collection over them took 150 ms on the 2-core
+    machine, in either thread a 150 ms stall of the control thread (docs/async.md). Objects made
+    during the run are still collected."""
 
     def __post_init__(self) -> None:
         if self.pace_hz is not None and not self.pace_hz > 0:
@@ -277,8 +284,13 @@ class AsyncAdaptation(Adaptation):
         interval = sys.getswitchinterval()
         if self.options.switch_interval_s is not None:
             sys.setswitchinterval(self.options.switch_interval_s)
+        if self.options.freeze_gc:
+            gc.collect()
+            gc.freeze()
         try:
             return super().run(max_rounds=max_rounds)
         finally:
             self.learner.stop()
             sys.setswitchinterval(interval)
+            if self.options.freeze_gc:
+                gc.unfreeze()
