@@ -41,7 +41,7 @@ from unisteer.adapt.asynchronous import (
     WeightBoard,
     paced_chunk,
 )
-from unisteer.adapt.loop import NO_INVERSION, Adaptation, chunk_update_steps
+from unisteer.adapt.loop import Adaptation
 from unisteer.adapt.run import CONTROL_HZ, RoundStats
 
 
@@ -129,20 +129,10 @@ class AsyncAdaptation(Adaptation):
         self.board.publish({"encoder": self.agent.encoder, "actor": self.agent.actor},
                            num_updates=self.learner.steps_done)
 
-    def _chunk_steps(self) -> list[str]:
-        """This chunk's update steps, resolved when the learner reaches them (as ``_update``)."""
-        cfg = self.cfg
-        schedule = cfg.schedule if cfg.uses_human else "rl_only"
-        sft = cfg.sft_updates_per_chunk if len(self.demo_buffer) > 0 else 0
-        return chunk_update_steps(schedule, rl_updates=self.agent.cfg.utd_ratio, sft_updates=sft)
-
     def _correction_job(self, seq: int, chunk: np.ndarray, cond: torch.Tensor, rows: dict[str, Any],
                         rs: RoundStats, stored: list[Any] | None) -> Callable[[], None]:
         def job() -> None:
-            if self.cfg.supervision == "direct":
-                z_rl, target, err = None, torch.zeros(self.steered.actor_noise_shape), NO_INVERSION
-            else:
-                z_rl, target, err = self._invert(chunk, cond, rs)
+            z_rl, target, err = Adaptation._prepare_correction(self, chunk, cond, rs)
             obs, reward, next_obs, flags = rows["obs"], rows["reward"], rows["next_obs"], rows["flags"]
             self.demo_buffer.add(obs, target, reward, next_obs, **flags, action_h=chunk.astype(np.float32),
                                  inversion_error=err)  # the journal append (flushed)
@@ -167,8 +157,13 @@ class AsyncAdaptation(Adaptation):
             return
         self.learner.credit(["rl"] * self.cfg.burst_updates)
 
-    def _sync_weights(self) -> None:
-        """At a chunk boundary: fail if the learner died, respect the lag bound, load new weights."""
+    # The hooks of Adaptation's episode loop (it is this loop's too).
+    def _begin_episode(self) -> None:
+        if self.pacer is not None:
+            self.pacer.restart()
+
+    def _chunk_boundary(self) -> None:
+        """Fail if the learner died, respect the lag bound, load new weights."""
         self.learner.check()
         if self.options.max_lag_chunks is not None:
             self.learner.wait_for_credits(self.options.max_lag_chunks)
@@ -177,75 +172,38 @@ class AsyncAdaptation(Adaptation):
             self._loads += 1
         self._staleness.append(self.learner.steps_done - self.acting.num_updates)
 
-    def _execute(self, actions: np.ndarray, *, takeover: bool = False):
+    def _act(self, batch: dict[str, np.ndarray]) -> torch.Tensor:
+        return self.acting.act(batch)
+
+    def _execute(self, actions: np.ndarray, *, takeover: bool = False) -> Any:
         """Execute a chunk, each step at its tick of the pacer (if any)."""
         return paced_chunk(self.env, actions, self.pacer, takeover=takeover)
 
-    def _episode(self, rs: RoundStats, *, pure: bool, bar: tqdm) -> None:
-        cfg, st = self.cfg, self.state
-        obs = self.start_episode()
-        if self.human:
-            self.human.begin_episode(self.env, pure=pure)
-        if self.pacer is not None:
-            self.pacer.restart()
-        warm = st.episodes < cfg.warmup_episodes
-        human_chunks = policy_chunks = 0
-        prev_human = False
-        stored: list[list[Any]] = []
-        cond = self.steered.encode(obs)
-        actor_obs = self.steered.actor_obs(obs, cond=cond)
-        while True:
-            self._sync_weights()
-            if warm:
-                z = torch.randn((1, *self.steered.actor_noise_shape), generator=self.noise_gen)
-            else:
-                z = self.acting.act(self._actor_batch(actor_obs))
-            proposed = self.steered.decode(z, cond)[0]
-            decision = self.human.intervene(self.env, obs, proposed) if self.human else None
-            corrected = decision is not None and decision.chunk is not None
-            chunk = decision.chunk if corrected else proposed
-            res = self._execute(chunk[: self.steered.execute_steps], takeover=corrected)
-            next_cond = self.steered.encode(res.obs)
-            next_actor_obs = self.steered.actor_obs(res.obs, cond=next_cond)
-            flags = dict(terminated=res.terminated, truncated=res.truncated)
-            reward = self._chunk_reward(res.reward, res.terminated)
-            if corrected:
-                row = None
-                if cfg.supervision != "direct":
-                    row = [actor_obs, None, reward]  # its noise is filled in by the learner's job
-                    stored.append(row)
-                    self.rl_rows_submitted += 1
-                rows = {"obs": actor_obs, "reward": reward, "next_obs": next_actor_obs, "flags": flags}
-                self.learner.submit(self._correction_job(self.submitted, chunk, cond, rows, rs, row))
-                self.submitted += 1
-                rs.interventions += int(not prev_human)
-                human_chunks += 1
-                rs.human_steps += res.steps
-            else:
-                self.rl_buffer.add(actor_obs, z[0], reward, next_actor_obs, **flags)
-                self.rl_rows_submitted += 1
-                stored.append([actor_obs, z[0], reward])
-                policy_chunks += 1
-            prev_human = corrected
-            st.env_steps += res.steps
-            st.chunks += 1
-            rs.env_steps += res.steps
-            bar.update(res.steps)
-            if not warm and self.rl_rows_submitted > 0:
-                self._update()
-            obs, cond, actor_obs = res.obs, next_cond, next_actor_obs
-            if res.terminated or res.truncated:
-                break
-        st.episodes += 1
-        if not warm:
-            terminated = res.terminated  # the rows' noise is filled in by the jobs before this one
-            fit = [stored, terminated]
-            self.learner.submit(lambda: self._log_value_fit([tuple(r) for r in fit[0]], terminated=fit[1]))
-        if st.episodes >= cfg.warmup_episodes and not self.burst_done:
-            self._burst(bar)
-        rs.end_episode(
-            success=res.terminated, human_chunks=human_chunks, policy_chunks=policy_chunks, pure=pure
-        )
+    def _prepare_correction(self, chunk: np.ndarray, cond: torch.Tensor, rs: RoundStats) -> None:
+        """Nothing before the correction runs: its inversion is the learner's job."""
+
+    def _store_correction(self, prepared: None, chunk: np.ndarray, cond: torch.Tensor,  # noqa: ARG002
+                          row: dict[str, Any], rs: RoundStats, stored: list[list[Any]]) -> None:
+        """Hand the correction to the learner (:meth:`_correction_job`); its stored row's noise is
+        filled in by that job."""
+        stored_row = None
+        if self.cfg.supervision != "direct":
+            stored_row = [row["obs"], None, row["reward"]]
+            stored.append(stored_row)
+            self.rl_rows_submitted += 1
+        self.learner.submit(self._correction_job(self.submitted, chunk, cond, row, rs, stored_row))
+        self.submitted += 1
+
+    def _store_policy_chunk(self, row: dict[str, Any], z: torch.Tensor, stored: list[list[Any]]) -> None:
+        super()._store_policy_chunk(row, z, stored)
+        self.rl_rows_submitted += 1
+
+    def _has_rl_rows(self) -> bool:
+        return self.rl_rows_submitted > 0
+
+    def _fit_value(self, stored: list[list[Any]], *, terminated: bool) -> None:
+        """A learner job, after the jobs that fill in the stored rows' noise."""
+        self.learner.submit(lambda: Adaptation._fit_value(self, stored, terminated=terminated))
 
     # ------------------------------------------------------------------ rounds and the run
     def _play_round(self, rs: RoundStats, bar: tqdm) -> None:

@@ -165,14 +165,18 @@ class Adaptation(RunBase):
             "train/update_seconds": self.update_seconds,
         }
 
-    def _update(self) -> None:
+    def _chunk_steps(self) -> list[str]:
         """The update steps after one chunk (:func:`chunk_update_steps`); without a human (DSRL)
         SAC only, and no SFT step before the demo buffer has a row."""
         cfg = self.cfg
         schedule = cfg.schedule if cfg.uses_human else "rl_only"
         sft = cfg.sft_updates_per_chunk if len(self.demo_buffer) > 0 else 0
+        return chunk_update_steps(schedule, rl_updates=self.agent.cfg.utd_ratio, sft_updates=sft)
+
+    def _update(self) -> None:
+        """Run :meth:`_chunk_steps` now."""
         steps = {"rl": self._rl_step, "sft": self._sft_step}
-        for step in chunk_update_steps(schedule, rl_updates=self.agent.cfg.utd_ratio, sft_updates=sft):
+        for step in self._chunk_steps():
             steps[step]()
 
     def _burst(self, bar: tqdm) -> None:
@@ -255,71 +259,108 @@ class Adaptation(RunBase):
         rs.noise_rms.append(float(res.noise_rms[0]))
         return z_rl[0].float(), handled[0].float(), float(handled_mse[0])
 
+    # The episode loop below is the synchronous and the asynchronous loop's alike
+    # (:class:`~unisteer.adapt.async_loop.AsyncAdaptation` overrides only the hooks that follow).
+    def _begin_episode(self) -> None:
+        """Hook: an episode begins (the asynchronous loop restarts its pacer)."""
+
+    def _chunk_boundary(self) -> None:
+        """Hook: before each chunk's noise is chosen (the asynchronous loop loads new weights)."""
+
+    def _act(self, batch: dict[str, np.ndarray]) -> torch.Tensor:
+        """The noise actor's sample ``(1, *actor_noise_shape)`` for a batch of one observation."""
+        return self.agent.act(batch)
+
+    def _execute(self, actions: np.ndarray, *, takeover: bool = False) -> Any:  # noqa: ARG002
+        """Execute ``actions: (n, 7)`` (``takeover``: the human's chunk) and return its result."""
+        return execute_chunk(self.env, actions)
+
+    def _prepare_correction(self, chunk: np.ndarray, cond: torch.Tensor,
+                            rs: RoundStats) -> tuple[torch.Tensor | None, torch.Tensor, float]:
+        """Before a correction ``chunk: (H, 7)`` is executed: its ``(RL noise or None, SFT target,
+        error)``, inverted now (the synchronous loop); ``direct`` supervision inverts nothing."""
+        if self.cfg.supervision == "direct":  # no noise target at all (Table 2's third row)
+            return None, torch.zeros(self.steered.actor_noise_shape), NO_INVERSION
+        return self._invert(chunk, cond, rs)
+
+    def _store_correction(self, prepared: Any, chunk: np.ndarray, cond: torch.Tensor,  # noqa: ARG002
+                          row: dict[str, Any], rs: RoundStats, stored: list[list[Any]]) -> None:
+        """Store an executed correction: ``row`` holds ``obs``, ``reward``, ``next_obs`` (actor
+        observations) and ``flags`` (terminated / truncated); the RL rows (unless ``direct``) and
+        the demo buffer's row; ``stored`` gets ``[obs, noise, reward]`` for the episode's value fit."""
+        z_rl, target, err = prepared
+        obs, reward, next_obs, flags = row["obs"], row["reward"], row["next_obs"], row["flags"]
+        if z_rl is not None:
+            self.rl_buffer.add(obs, z_rl, reward, next_obs, **flags)
+            stored.append([obs, z_rl, reward])
+            self.intervention_buffer.add(obs, z_rl, reward, next_obs, **flags)
+        self.demo_buffer.add(obs, target, reward, next_obs, **flags, action_h=chunk.astype(np.float32),
+                             inversion_error=err)
+
+    def _store_policy_chunk(self, row: dict[str, Any], z: torch.Tensor, stored: list[list[Any]]) -> None:
+        """Store a chunk the policy chose with noise ``z: actor_noise_shape`` (``row`` as in
+        :meth:`_store_correction`)."""
+        self.rl_buffer.add(row["obs"], z, row["reward"], row["next_obs"], **row["flags"])
+        stored.append([row["obs"], z, row["reward"]])
+
+    def _has_rl_rows(self) -> bool:
+        """Whether the RL buffer has (or will have, asynchronously) a row to update on."""
+        return len(self.rl_buffer) > 0
+
+    def _fit_value(self, stored: list[list[Any]], *, terminated: bool) -> None:
+        """After a post-warm-up episode: :meth:`_log_value_fit` over its stored rows."""
+        self._log_value_fit([tuple(r) for r in stored], terminated=terminated)
+
     def _episode(self, rs: RoundStats, *, pure: bool, bar: tqdm) -> None:
         cfg, st = self.cfg, self.state
         obs = self.start_episode()
         if self.human:
             self.human.begin_episode(self.env, pure=pure)
+        self._begin_episode()
         warm = st.episodes < cfg.warmup_episodes
         human_chunks = policy_chunks = 0
         prev_human = False
-        stored: list[tuple[dict[str, np.ndarray], torch.Tensor, float]] = []
+        stored: list[list[Any]] = []  # [actor_obs, noise, reward] per chunk with a noise
         cond = self.steered.encode(obs)  # once per chunk: the decoder's and (prefix) the actor's
         actor_obs = self.steered.actor_obs(obs, cond=cond)
         while True:
+            self._chunk_boundary()
             if warm:  # the base policy's N(0, I), in the actor's parametrisation
                 z = torch.randn((1, *self.steered.actor_noise_shape), generator=self.noise_gen)
             else:
-                z = self.agent.act(self._actor_batch(actor_obs))
+                z = self._act(self._actor_batch(actor_obs))
             proposed = self.steered.decode(z, cond)[0]
             decision = self.human.intervene(self.env, obs, proposed) if self.human else None
             corrected = decision is not None and decision.chunk is not None
-            if corrected:
-                chunk = decision.chunk
-                if cfg.supervision == "direct":  # no noise target at all (Table 2's third row)
-                    z_store, sft_target, err = None, torch.zeros(self.steered.actor_noise_shape), NO_INVERSION
-                else:
-                    z_store, sft_target, err = self._invert(chunk, cond, rs)
-                rs.interventions += int(not prev_human)
-            else:
-                chunk, z_store = proposed, z[0]
-            res = execute_chunk(self.env, chunk[: self.steered.execute_steps])
+            chunk = decision.chunk if corrected else proposed
+            prepared = self._prepare_correction(chunk, cond, rs) if corrected else None
+            res = self._execute(chunk[: self.steered.execute_steps], takeover=corrected)
             next_cond = self.steered.encode(res.obs)
             next_actor_obs = self.steered.actor_obs(res.obs, cond=next_cond)
-            transition = dict(terminated=res.terminated, truncated=res.truncated)
-            reward = self._chunk_reward(res.reward, res.terminated)
-            if z_store is not None:
-                self.rl_buffer.add(actor_obs, z_store, reward, next_actor_obs, **transition)
-                stored.append((actor_obs, z_store, reward))
-                if corrected:
-                    self.intervention_buffer.add(actor_obs, z_store, reward, next_actor_obs, **transition)
+            row = {"obs": actor_obs, "reward": self._chunk_reward(res.reward, res.terminated),
+                   "next_obs": next_actor_obs,
+                   "flags": dict(terminated=res.terminated, truncated=res.truncated)}
             if corrected:
-                self.demo_buffer.add(
-                    actor_obs,
-                    sft_target,
-                    reward,
-                    next_actor_obs,
-                    **transition,
-                    action_h=chunk.astype(np.float32),
-                    inversion_error=err,
-                )
+                self._store_correction(prepared, chunk, cond, row, rs, stored)
+                rs.interventions += int(not prev_human)
                 human_chunks += 1
                 rs.human_steps += res.steps
             else:
+                self._store_policy_chunk(row, z[0], stored)
                 policy_chunks += 1
             prev_human = corrected
             st.env_steps += res.steps
             st.chunks += 1
             rs.env_steps += res.steps
             bar.update(res.steps)
-            if not warm and len(self.rl_buffer) > 0:
+            if not warm and self._has_rl_rows():
                 self._update()
             obs, cond, actor_obs = res.obs, next_cond, next_actor_obs
             if res.terminated or res.truncated:
                 break
         st.episodes += 1
         if not warm:
-            self._log_value_fit(stored, terminated=res.terminated)
+            self._fit_value(stored, terminated=res.terminated)
         if st.episodes >= cfg.warmup_episodes and not self.burst_done:
             self._burst(bar)
         rs.end_episode(

@@ -49,7 +49,7 @@ from tqdm.auto import tqdm
 
 from unisteer.adapt.asynchronous import ActingCopy, LearnerError, Pacer, WeightBoard, paced_chunk
 from unisteer.adapt.config import AdaptConfig
-from unisteer.adapt.loop import NO_INVERSION, Adaptation, chunk_update_steps
+from unisteer.adapt.loop import Adaptation
 from unisteer.adapt.run import CONTROL_HZ, RoundStats
 
 
@@ -317,10 +317,7 @@ class RayAdaptation(Adaptation):
             reward = self._chunk_reward(row["reward"], flags["terminated"])
             if row["corrected"]:
                 chunk = np.array(row["action_h"])  # a writable copy of Ray's read-only buffer
-                if cfg.supervision == "direct":
-                    z_rl, target, err = None, torch.zeros(self.steered.actor_noise_shape), NO_INVERSION
-                else:
-                    z_rl, target, err = self._invert(chunk, row["cond"], rs)
+                z_rl, target, err = self._prepare_correction(chunk, row["cond"], rs)
                 self.demo_buffer.add(obs, target, reward, next_obs, **flags, action_h=chunk,
                                      inversion_error=err)  # the journal append (flushed)
                 self.acked += 1
@@ -339,10 +336,7 @@ class RayAdaptation(Adaptation):
             rs.env_steps += row["steps"]
             bar.update(row["steps"])
             if st.episodes >= cfg.warmup_episodes and len(self.rl_buffer) > 0:
-                schedule = cfg.schedule if cfg.uses_human else "rl_only"
-                sft = cfg.sft_updates_per_chunk if len(self.demo_buffer) > 0 else 0
-                self._pending.extend(chunk_update_steps(schedule, rl_updates=self.agent.cfg.utd_ratio,
-                                                        sft_updates=sft))
+                self._pending.extend(self._chunk_steps())
         for ep in batch["episodes"]:
             st.episodes += 1
             rs.end_episode(success=ep["success"], human_chunks=ep["human_chunks"],
