@@ -5,6 +5,9 @@
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
+# `make test` runs the suite on this many pytest-xdist workers (auto: one per CPU); the Ray tests
+# share one worker (xdist_group "ray"). `make test TEST_WORKERS=0` runs it in one process.
+TEST_WORKERS ?= auto
 STAMP := $(VENV)/.unisteer-installed
 export MUJOCO_GL ?= egl
 
@@ -25,7 +28,7 @@ demo: $(STAMP)
 	$(VENV)/bin/unisteer demo
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check src tests benchmarks

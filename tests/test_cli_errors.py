@@ -62,7 +62,8 @@ BAD = {
     "adapt --method nosuch": (A + ["--method", "nosuch"], None),
     "adapt --human nosuch": (A + ["--human", "nosuch"], None),
     "adapt --human-set without --human": (A + ["--human-set", "index=1"], None),
-    "adapt --human gamepad --human-set nosuch=1": (A + ["--human", "gamepad", "--human-set", "nosuch=1"], None),
+    "adapt --human gamepad --human-set nosuch=1": (
+        A + ["--human", "gamepad", "--human-set", "nosuch=1"], None),
     "adapt --method dsrl --human gamepad": (A + ["--method", "dsrl", "--human", "gamepad"], None),
     "adapt --human gamepad, no pad": (A + ["--human", "gamepad", "--human-set", "index=7"], None),
     "adapt --resume, garbage config.json": (A + ["--out", "run", "--resume"], _setup_garbage_config),

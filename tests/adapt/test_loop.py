@@ -162,6 +162,7 @@ def test_schedule_order(tmp_path, base_policy, schedule, expected, no_evaluation
     assert all(group == expected for group in calls), calls[:5]
 
 
+@pytest.mark.slow
 def test_resume_continues_with_the_same_metrics(tmp_path, base_policy, few_eval_trials):
     cfg = AdaptConfig(method="unisteer", total_env_steps=10_000, seed=2, **SMALL)
     _run(cfg, tmp_path / "straight", base_policy, rounds=2)

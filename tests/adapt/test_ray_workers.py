@@ -17,6 +17,9 @@ TINY = dict(task="pick_spoon", base="task", method="unisteer", episodes_per_roun
             target_handling="clamp", inversion_iters=4)
 
 
+pytestmark = pytest.mark.xdist_group("ray")  # one local Ray instance at a time (make test runs xdist)
+
+
 @pytest.fixture(scope="module")
 def local_ray():
     """A local Ray instance (2 CPUs, no dashboard) for the module."""

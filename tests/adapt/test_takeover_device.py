@@ -82,6 +82,7 @@ def test_config_checks_the_device_and_its_options(scripted):
     assert source.replayable is False
 
 
+@pytest.mark.slow
 def test_a_persons_chunks_are_journaled_and_a_resume_keeps_those_after_the_checkpoint(
     tmp_path, base_policy, scripted, no_evaluation
 ):
@@ -124,6 +125,7 @@ def test_a_persons_chunks_are_journaled_and_a_resume_keeps_those_after_the_check
     assert resumes[-1]["resume/kept_rows"] == rows_after_round2 - rows_at_checkpoint
 
 
+@pytest.mark.slow
 def test_cli_runs_a_person_on_a_real_sdl_gamepad(tmp_path, runs_dir, base_policy_dir):
     """``unisteer adapt --human gamepad`` on SDL's virtual joystick (the real pygame path): RB held
     and the right stick up, so the person acts on every chunk; each is a journaled correction."""

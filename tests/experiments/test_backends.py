@@ -20,6 +20,8 @@ from unisteer.errors import UserError
 from unisteer.experiments.backends import make_backend
 from unisteer.experiments.runner import ERROR_FILE, RUNNER_LOG, execute_plan
 
+pytestmark = pytest.mark.xdist_group("ray")  # one local Ray instance at a time (make test runs xdist)
+
 
 @pytest.fixture(scope="module")
 def local_ray():
@@ -85,6 +87,7 @@ def test_ray_records_a_dead_worker_as_a_failed_run(local_ray, tmp_path, monkeypa
     assert (out / "runs/pick_spoon/unisteer/seed2" / ERROR_FILE).exists()
 
 
+@pytest.mark.slow
 def test_ray_backend_gives_the_pools_results(local_ray, request, monkeypatch):
     """The tiny plan's UniSteer run (the one with corrections) on Ray: the files the pool's run
     wrote, but for wall-clock fields (one run, to stay fast; the bookkeeping of a whole plan is the

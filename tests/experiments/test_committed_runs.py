@@ -42,6 +42,7 @@ def _records(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines()]
 
 
+@pytest.mark.slow
 def test_fresh_clone_of_committed_runs_resumes_without_rerunning(tiny_experiment, tmp_path, monkeypatch):
     src = tmp_path / "origin"
     shutil.copytree(tiny_experiment / "exp", src / "exp")
