@@ -291,3 +291,34 @@ def test_curves_over_human_steps_and_the_time_to_80():
     grid = np.array([0.0, 1.0, 2.0, 3.0])
     assert time_to(grid, np.array([0.1, 0.5, 0.8, 0.9]), 0.8) == 2.0
     assert time_to(grid, np.array([0.1, 0.5, 0.7, 0.79]), 0.8) is None
+
+
+def test_runs_md_lists_every_finished_run_with_its_effort_and_wall_time(fabricated, tmp_path):
+    plan, out = fabricated
+    first = plan.runs[0]  # a run whose final evaluation has both modes' counts
+    rel = first.run_dir(out).relative_to(out).as_posix()
+    path = first.run_dir(out) / "metrics.jsonl"
+    recs = [json.loads(x) for x in path.read_text().splitlines()]
+    last_eval = max(i for i, r in enumerate(recs) if r["kind"] == "eval")
+    recs[last_eval].update({"eval/headline": "mode", "eval/mode/overall_successes": 13,
+                            "eval/mode/overall_trials": 20, "eval/sample/overall_successes": 9,
+                            "eval/sample/overall_trials": 20, "eval/mode/ood_successes": 3,
+                            "eval/mode/ood_trials": 4})
+    for r in recs:
+        if r["kind"] == "round":
+            r["human/steps"] = 100 * r["round"]
+    path.write_text("".join(json.dumps(r) + "\n" for r in recs))
+    log = [{"status": "failed", "run_dir": rel, "wall_seconds": 5.0},  # an attempt, then its resume
+           {"status": "done", "run_dir": rel, "wall_seconds": 120.5}]
+    (out / "runner.jsonl").write_text("".join(json.dumps(r) + "\n" for r in log))
+    build_report(plan, out, tmp_path / "results")
+    text = (tmp_path / "results" / "runs.md").read_text()
+    rows = [line.split(" | ") for line in text.splitlines() if line.startswith("| ") and line[2].isdigit()]
+    assert len(rows) == 12  # Table 1's runs: 2 tasks x 2 methods x 3 seeds (not Table 2's variant)
+    assert [int(r[0][2:]) for r in rows] == sorted(int(r[0][2:]) for r in rows)  # seed-major
+    ours = next(r for r in rows if int(r[0][2:]) == first.seed and r[1] == first.task
+                and r[2].lower().replace("-", "_") == first.method)
+    assert ours[3:] == ["65", "45", "75", "300", "126 |"]  # 13/20, 9/20, 3/4; 100 + 200 steps; 5 + 120.5 s
+    others = [r for r in rows if r is not ours]
+    assert all(r[-1] == "– |" for r in others)  # no wall time on record for them
+    assert "## Table 1 run by run" in (tmp_path / "results" / "tables.md").read_text()

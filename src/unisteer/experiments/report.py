@@ -5,6 +5,7 @@ Files (``results_dir``)::
     tables.md                  every table, the budget mapping and the targets, with the command
     table1.md ... table4.md    the same tables one per file
     diagnostics.md             learning diagnostics of the Table 1 runs (aggregate.learning_diagnostics)
+    runs.md                    every finished Table 1 run on one line (per_run_rows)
     figure3a_composition.png   trajectory composition per round (UniSteer, DSRL, DAgger)
     figure3b_success.png       average success over env steps and over wall-clock time
     summary.json               {method: {task: {split: success}}} (plus the z = 0 reference
@@ -51,6 +52,7 @@ ZERO = "zero_noise"
 """Table 1's learning-free reference column: the base policy decoded from z = 0."""
 
 DIAGNOSTICS = 5
+RUNS = 6
 """Key of the diagnostics section among the numbered tables (written after Table 4)."""
 
 RAW_FILES = ("config.json", "summary.json", "metrics.jsonl")
@@ -312,8 +314,40 @@ def runtime(out: Path) -> dict[str, Any]:
     }
 
 
+def run_wall_seconds(out: Path) -> dict[str, float]:
+    """Wall seconds per run directory (relative to ``out``, as ``runner.jsonl`` names it), summed
+    over its executions (a resumed run's pieces add up; a failed attempt counts too)."""
+    path = out / RUNNER_LOG
+    walls: dict[str, float] = {}
+    for line in path.read_text().splitlines() if path.exists() else []:
+        if line.strip():
+            r = json.loads(line)
+            walls[r["run_dir"]] = walls.get(r["run_dir"], 0.0) + float(r["wall_seconds"])
+    return walls
+
+
+def per_run_rows(t1: dict[str, Any], out: Path) -> list[dict[str, Any]]:
+    """One dict per finished Table 1 run, seed-major, then the plan's task and method order:
+    ``seed, task, method, mode, sample, ood`` (final fractions; ``ood`` None for a task without
+    that split), ``human_steps`` (sum of the rounds' ``human/steps``), ``wall_seconds``."""
+    walls = run_wall_seconds(out)
+    rows = []
+    for t in t1["tasks"]:
+        for m in t1["methods"]:
+            for r in t1["runs"][m][t]:
+                rel = r.run_dir.relative_to(out).as_posix() if r.run_dir.is_relative_to(out) else None
+                rows.append({
+                    "seed": r.seed, "task": t, "method": m,
+                    "mode": r.success("overall", mode="mode"), "sample": r.success("overall", mode="sample"),
+                    "ood": r.success("ood", mode="mode"),
+                    "human_steps": int(sum(x.get("human/steps", 0) for x in r.rounds)),
+                    "wall_seconds": walls.get(rel) if rel is not None else None,
+                })
+    return sorted(rows, key=lambda x: x["seed"])  # stable: the plan's order within a seed
+
+
 def _report_table1(t1: dict[str, Any], n: int, results: Path, files: dict[int, str],
-                   extra: dict[str, Any]) -> None:
+                   extra: dict[str, Any], out: Path) -> None:
     """Table 1, Figure 3 (composition, success curves, the human's effort) and the diagnostics."""
     files[1] = tb.table1(t1, n)
     fig_a = plot_composition(
@@ -330,6 +364,7 @@ def _report_table1(t1: dict[str, Any], n: int, results: Path, files: dict[int, s
     diag = {t: {m: diagnostics_stats(t1["runs"][m][t]) for m in t1["methods"]} for t in t1["tasks"]}
     files[DIAGNOSTICS] = tb.diagnostics_table(diag, n)
     extra["diagnostics"] = _stat_tree(diag)
+    files[RUNS] = tb.per_run_table(per_run_rows(t1, out))
 
 
 def _report_tables_2_to_4(plan: Plan, out: Path, t1: dict[str, Any] | None, results: Path,
@@ -360,6 +395,7 @@ def _table_titles(headline: str) -> dict[int, str]:
         3: "Table 3: inversion of all collected corrections (normalised action units)",
         4: "Table 4: training schedules (UniSteer, success %)",
         DIAGNOSTICS: "Learning diagnostics of the Table 1 runs (not in the paper; see docs/experiments.md)",
+        RUNS: "Table 1 run by run",
     }
 
 
@@ -367,7 +403,7 @@ def _write_table_files(files: dict[int, str], titles: dict[int, str], results: P
     """One Markdown file per table; returns their sections for ``tables.md`` (Figure 3 after Table 1)."""
     sections: list[str] = []
     for i, body in sorted(files.items()):
-        name = "diagnostics.md" if i == DIAGNOSTICS else f"table{i}.md"
+        name = {DIAGNOSTICS: "diagnostics.md", RUNS: "runs.md"}.get(i, f"table{i}.md")
         (results / name).write_text(f"## {titles[i]}\n\n{body}\n")
         sections += [f"## {titles[i]}", "", body, ""]
         if i == 1:
@@ -399,7 +435,7 @@ def build_report(plan: Plan, out: Path, results: Path, *, command: str = "") -> 
     files: dict[int, str] = {}
     t1 = table1_data(plan, out) if (1 in preset.tables or 3 in preset.tables) else None
     if 1 in preset.tables and t1 is not None:
-        _report_table1(t1, len(preset.seeds), results, files, extra)
+        _report_table1(t1, len(preset.seeds), results, files, extra, out)
     _report_tables_2_to_4(plan, out, t1, results, files, extra)
     headline = t1["headline"] if t1 is not None else "mode"
     sections += _write_table_files(files, _table_titles(headline), results)

@@ -147,6 +147,32 @@ def human_effort_table(data: dict[str, Any], expected: int) -> str:
     return "\n".join(lines)
 
 
+def per_run_table(rows: list[dict[str, Any]]) -> str:
+    """One line per finished Table 1 run (``rows`` from :func:`unisteer.experiments.report.per_run_rows`):
+    its final Overall success in both modes, its OOD success (``mode``), its human control steps
+    and its wall time; ``–`` where a task has no OOD split or a run has no wall time on record."""
+
+    def p(x: float | None) -> str:
+        return "–" if x is None else f"{100 * x:.0f}"
+
+    lines = [
+        "Every finished run: final Overall success (%) in the `mode` / `sample` evaluation, OOD "
+        "(`mode`), human control steps over the run (`human/steps`), wall seconds of its "
+        "executions (`runner.jsonl`; resumed pieces add up):",
+        "",
+        "| Seed | Task | Method | Overall, mode | Overall, sample | OOD, mode | Human control steps "
+        "| Wall s |",
+        "|---:|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        wall = "–" if r["wall_seconds"] is None else f"{r['wall_seconds']:.0f}"
+        lines.append(
+            f"| {r['seed']} | {r['task']} | {METHOD_NAMES.get(r['method'], r['method'])} | "
+            f"{p(r['mode'])} | {p(r['sample'])} | {p(r['ood'])} | {r['human_steps']} | {wall} |"
+        )
+    return "\n".join(lines)
+
+
 def modes_table(data: dict[str, Any], expected: int) -> str:
     """Every policy in both evaluation modes: ``mode`` (actor mean / ``z = 0``) and ``sample``
     (actor sample / ``z ~ N(0, I)``); ``(+d)`` against the initial policy in the same mode."""
