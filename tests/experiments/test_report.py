@@ -318,7 +318,13 @@ def test_runs_md_lists_every_finished_run_with_its_effort_and_wall_time(fabricat
     assert [int(r[0][2:]) for r in rows] == sorted(int(r[0][2:]) for r in rows)  # seed-major
     ours = next(r for r in rows if int(r[0][2:]) == first.seed and r[1] == first.task
                 and r[2].lower().replace("-", "_") == first.method)
-    assert ours[3:] == ["65", "45", "75", "300", "126 |"]  # 13/20, 9/20, 3/4; 100 + 200 steps; 5 + 120.5 s
+    # 13/20, 9/20; the last 3 evaluations after the base one are only 2 here: the adapted one
+    # without counts (legacy: its `eval/overall` 0.5) and the final 0.65, mean 0.575 (in floating
+    # point just below: "57"); 3/4; 100 + 200 steps; 5 + 120.5 s
+    assert ours[3:] == ["65", "45", "57", "75", "300", "126 |"]
     others = [r for r in rows if r is not ours]
     assert all(r[-1] == "– |" for r in others)  # no wall time on record for them
+    averages = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in text.splitlines()
+                if line.startswith(("| UniSteer |", "| DSRL |"))}
+    assert averages["UniSteer"][2] == "6 |" and averages["DSRL"][2] == "6 |"  # 2 tasks x 3 seeds
     assert "## Table 1 run by run" in (tmp_path / "results" / "tables.md").read_text()

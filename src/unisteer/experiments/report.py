@@ -33,6 +33,7 @@ from unisteer.experiments.aggregate import (
     Stat,
     average_overall,
     diagnostics_stats,
+    eval_success,
     human_stats,
     load_run,
     pure_human_per_round,
@@ -53,6 +54,8 @@ ZERO = "zero_noise"
 
 DIAGNOSTICS = 5
 RUNS = 6
+LAST_K = 3
+"""runs.md: the evaluations averaged beside the final one (a supplement; the tables use the final)."""
 """Key of the diagnostics section among the numbered tables (written after Table 4)."""
 
 RAW_FILES = ("config.json", "summary.json", "metrics.jsonl")
@@ -329,16 +332,21 @@ def run_wall_seconds(out: Path) -> dict[str, float]:
 def per_run_rows(t1: dict[str, Any], out: Path) -> list[dict[str, Any]]:
     """One dict per finished Table 1 run, seed-major, then the plan's task and method order:
     ``seed, task, method, mode, sample, ood`` (final fractions; ``ood`` None for a task without
-    that split), ``human_steps`` (sum of the rounds' ``human/steps``), ``wall_seconds``."""
+    that split), ``mode_last`` (the mean Overall in ``mode`` of its last :data:`LAST_K`
+    evaluations after the base policy's: how much the final snapshot is the run's level),
+    ``human_steps`` (sum of the rounds' ``human/steps``), ``wall_seconds``."""
     walls = run_wall_seconds(out)
     rows = []
     for t in t1["tasks"]:
         for m in t1["methods"]:
             for r in t1["runs"][m][t]:
                 rel = r.run_dir.relative_to(out).as_posix() if r.run_dir.is_relative_to(out) else None
+                last = [eval_success(e, "overall", mode="mode", method=r.method)
+                        for e in r.evals[1:][-LAST_K:]]
                 rows.append({
                     "seed": r.seed, "task": t, "method": m,
                     "mode": r.success("overall", mode="mode"), "sample": r.success("overall", mode="sample"),
+                    "mode_last": None if not last or None in last else sum(last) / len(last),
                     "ood": r.success("ood", mode="mode"),
                     "human_steps": int(sum(x.get("human/steps", 0) for x in r.rounds)),
                     "wall_seconds": walls.get(rel) if rel is not None else None,
@@ -364,7 +372,7 @@ def _report_table1(t1: dict[str, Any], n: int, results: Path, files: dict[int, s
     diag = {t: {m: diagnostics_stats(t1["runs"][m][t]) for m in t1["methods"]} for t in t1["tasks"]}
     files[DIAGNOSTICS] = tb.diagnostics_table(diag, n)
     extra["diagnostics"] = _stat_tree(diag)
-    files[RUNS] = tb.per_run_table(per_run_rows(t1, out))
+    files[RUNS] = tb.per_run_table(per_run_rows(t1, out), LAST_K)
 
 
 def _report_tables_2_to_4(plan: Plan, out: Path, t1: dict[str, Any] | None, results: Path,

@@ -147,29 +147,47 @@ def human_effort_table(data: dict[str, Any], expected: int) -> str:
     return "\n".join(lines)
 
 
-def per_run_table(rows: list[dict[str, Any]]) -> str:
+def per_run_table(rows: list[dict[str, Any]], last_k: int) -> str:
     """One line per finished Table 1 run (``rows`` from :func:`unisteer.experiments.report.per_run_rows`):
-    its final Overall success in both modes, its OOD success (``mode``), its human control steps
-    and its wall time; ``–`` where a task has no OOD split or a run has no wall time on record."""
+    its final Overall success in both modes, the mean of its last ``last_k`` evaluations (``mode``),
+    its OOD success (``mode``), its human control steps and its wall time; then, per method, the
+    average over tasks (of the mean over the seeds finished) of the final and of the last-``last_k``
+    Overall. ``–`` where a task has no OOD split or a run has no wall time on record."""
 
     def p(x: float | None) -> str:
         return "–" if x is None else f"{100 * x:.0f}"
 
     lines = [
-        "Every finished run: final Overall success (%) in the `mode` / `sample` evaluation, OOD "
-        "(`mode`), human control steps over the run (`human/steps`), wall seconds of its "
-        "executions (`runner.jsonl`; resumed pieces add up):",
+        "Every finished run: final Overall success (%) in the `mode` / `sample` evaluation, the mean "
+        f"`mode` Overall of its last {last_k} evaluations, OOD (`mode`), human control steps over "
+        "the run (`human/steps`), wall seconds of its executions (`runner.jsonl`; resumed pieces add up):",
         "",
-        "| Seed | Task | Method | Overall, mode | Overall, sample | OOD, mode | Human control steps "
-        "| Wall s |",
-        "|---:|---|---|---:|---:|---:|---:|---:|",
+        f"| Seed | Task | Method | Overall, mode | Overall, sample | mode, last {last_k} | OOD, mode "
+        "| Human control steps | Wall s |",
+        "|---:|---|---|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         wall = "–" if r["wall_seconds"] is None else f"{r['wall_seconds']:.0f}"
         lines.append(
             f"| {r['seed']} | {r['task']} | {METHOD_NAMES.get(r['method'], r['method'])} | "
-            f"{p(r['mode'])} | {p(r['sample'])} | {p(r['ood'])} | {r['human_steps']} | {wall} |"
+            f"{p(r['mode'])} | {p(r['sample'])} | {p(r['mode_last'])} | {p(r['ood'])} | "
+            f"{r['human_steps']} | {wall} |"
         )
+    lines += ["", f"Average over tasks of the mean over seeds (`mode` Overall, %): the final evaluation "
+              f"(the tables' figure) and the mean of the last {last_k} (a supplement: how much one "
+              "20-trial snapshot moves the figure):", "",
+              f"| Method | final | last {last_k} | runs |", "|---|---:|---:|---:|"]
+    for method in dict.fromkeys(r["method"] for r in rows):
+        mine = [r for r in rows if r["method"] == method]
+        cells = []
+        for key in ("mode", "mode_last"):
+            tasks = {}
+            for r in mine:
+                if r[key] is not None:
+                    tasks.setdefault(r["task"], []).append(r[key])
+            means = [sum(v) / len(v) for v in tasks.values()]
+            cells.append(p(sum(means) / len(means)) if means else "–")
+        lines.append(f"| {METHOD_NAMES.get(method, method)} | {cells[0]} | {cells[1]} | {len(mine)} |")
     return "\n".join(lines)
 
 
