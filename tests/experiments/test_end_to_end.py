@@ -1,4 +1,7 @@
-"""A reduced preset end to end through the CLI: runs, tables, PNGs, summary.json, --resume."""
+"""A reduced preset end to end through the CLI: runs, tables, PNGs, summary.json, --resume.
+
+One seed (UniSteer and DSRL on pick_spoon): the aggregation over seeds is checked number by number
+on fabricated runs in test_report.py; this test is about the pipeline."""
 
 from __future__ import annotations
 
@@ -19,7 +22,7 @@ ARGS = [
     "--methods",
     "unisteer,dsrl",
     "--seeds",
-    "0,1",
+    "0",
     "--budget",
     "200",
     "--tables",
@@ -40,13 +43,13 @@ def test_reduced_preset_end_to_end_and_resume(tmp_path, exp_runs_dir, capsys):
             "quick",
             tasks=("pick_spoon",),
             methods=("unisteer", "dsrl"),
-            seeds=(0, 1),
+            seeds=(0,),
             budget=200,
             tables=(1, 3),
             common={"base": "task"},
         )
     )
-    assert len(plan.runs) == 4
+    assert len(plan.runs) == 2
     for name in (
         "tables.md",
         "table1.md",
@@ -62,7 +65,7 @@ def test_reduced_preset_end_to_end_and_resume(tmp_path, exp_runs_dir, capsys):
 
     # summary.json matches the run directories' own metrics.
     summary = json.loads((results / "summary.json").read_text())
-    assert summary["methods"] == ["initial", "zero_noise", "unisteer", "dsrl"] and summary["seeds"] == [0, 1]
+    assert summary["methods"] == ["initial", "zero_noise", "unisteer", "dsrl"] and summary["seeds"] == [0]
     # The learning-free reference was evaluated once, on the same protocol.
     (ref_file,) = (out / "reference").glob("pick_spoon-*.json")
     ref = json.loads(ref_file.read_text())
@@ -104,7 +107,7 @@ def test_reduced_preset_end_to_end_and_resume(tmp_path, exp_runs_dir, capsys):
     assert [(r["solver"], r["M"]) for r in rows][:4] == [("fixed_point", m) for m in (4, 8, 16, 32)]
     assert rows[3]["loss_median"] <= rows[0]["loss_median"]  # more iterations, no worse
     # Raw JSONL copied beside the tables.
-    assert len(list((results / "runs").rglob("metrics.jsonl"))) == 4
+    assert len(list((results / "runs").rglob("metrics.jsonl"))) == 2
 
     # --resume re-executes nothing: no run called, summaries untouched, no new runner records.
     mtimes = {r: (r.run_dir(out) / "summary.json").stat().st_mtime_ns for r in plan.runs}
