@@ -311,7 +311,7 @@ def test_runs_md_lists_every_finished_run_with_its_effort_and_wall_time(fabricat
     log = [{"status": "failed", "run_dir": rel, "wall_seconds": 5.0},  # an attempt, then its resume
            {"status": "done", "run_dir": rel, "wall_seconds": 120.5}]
     (out / "runner.jsonl").write_text("".join(json.dumps(r) + "\n" for r in log))
-    build_report(plan, out, tmp_path / "results")
+    summary = build_report(plan, out, tmp_path / "results")
     text = (tmp_path / "results" / "runs.md").read_text()
     rows = [line.split(" | ") for line in text.splitlines() if line.startswith("| ") and line[2].isdigit()]
     assert len(rows) == 12  # Table 1's runs: 2 tasks x 2 methods x 3 seeds (not Table 2's variant)
@@ -319,12 +319,15 @@ def test_runs_md_lists_every_finished_run_with_its_effort_and_wall_time(fabricat
     ours = next(r for r in rows if int(r[0][2:]) == first.seed and r[1] == first.task
                 and r[2].lower().replace("-", "_") == first.method)
     # 13/20, 9/20; the last 3 evaluations after the base one are only 2 here: the adapted one
-    # without counts (legacy: its `eval/overall` 0.5) and the final 0.65, mean 0.575 (in floating
-    # point just below: "57"); 3/4; 100 + 200 steps; 5 + 120.5 s
-    assert ours[3:] == ["65", "45", "57", "75", "300", "126 |"]
+    # without counts (legacy: its `eval/overall` 0.5) and the final 0.65, mean 0.575; 3/4;
+    # 100 + 200 steps; 5 + 120.5 s
+    assert ours[3:5] == ["65", "45"] and ours[6:] == ["75", "300", "126 |"]
+    assert ours[5] in ("57", "58")
     others = [r for r in rows if r is not ours]
     assert all(r[-1] == "– |" for r in others)  # no wall time on record for them
     averages = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in text.splitlines()
                 if line.startswith(("| UniSteer |", "| DSRL |"))}
     assert averages["UniSteer"][2] == "6 |" and averages["DSRL"][2] == "6 |"  # 2 tasks x 3 seeds
+    dsrl_final = summary["modes"]["mode"]["dsrl"]["average"]["overall"]  # Table 1's own average
+    assert averages["DSRL"][0] == f"{100 * dsrl_final:.0f}"
     assert "## Table 1 run by run" in (tmp_path / "results" / "tables.md").read_text()

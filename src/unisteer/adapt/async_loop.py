@@ -1,7 +1,8 @@
 """DSRL / UniSteer with the asynchronous learner (``AdaptConfig.learner = "async"``).
 
 The same episodes, buffers, schedule and checkpoints as :class:`~unisteer.adapt.loop.Adaptation`
-(the synchronous loop, unchanged and the default); what moves is *when* and *where* learning runs:
+(the synchronous loop, the default; its episode loop is this one's, with the hooks overridden
+below); what moves is *when* and *where* learning runs:
 
 * the actor (this thread) acts with its own copy of the noise actor (:class:`ActingCopy`), paced
   at ``pace_hz`` real time (30 Hz: the robot's clock), and loads the latest published weights at
@@ -10,7 +11,7 @@ The same episodes, buffers, schedule and checkpoints as :class:`~unisteer.adapt.
   (:func:`~unisteer.adapt.loop.chunk_update_steps`: ``utd_ratio`` SAC steps, the SFT steps), and
   the burst once after the warm-up; the learner thread (:class:`BackgroundLearner`) runs them while
   the robot moves, so the UTD is the synchronous loop's as long as the learner keeps up
-  (``async/pending_credits`` says when it does not);
+  (``async/pending_steps`` says when it does not);
 * a correction is executed at once; its inversion, its demo-journal row and its RL rows are a
   learner job, and it is acknowledged (``on_ack``) only after the journal append;
 * at the end of each round the learner finishes its jobs and pauses: the round record, the
@@ -133,7 +134,7 @@ class AsyncAdaptation(Adaptation):
     def _correction_job(self, seq: int, chunk: np.ndarray, cond: torch.Tensor, rows: dict[str, Any],
                         rs: RoundStats, stored: list[Any] | None) -> Callable[[], None]:
         def job() -> None:
-            z_rl, target, err = Adaptation._prepare_correction(self, chunk, cond, rs)
+            z_rl, target, err = self._correction_noise(chunk, cond, rs)
             obs, reward, next_obs, flags = rows["obs"], rows["reward"], rows["next_obs"], rows["flags"]
             self.demo_buffer.add(obs, target, reward, next_obs, **flags, action_h=chunk.astype(np.float32),
                                  inversion_error=err)  # the journal append (flushed)
@@ -181,7 +182,7 @@ class AsyncAdaptation(Adaptation):
         return paced_chunk(self.env, actions, self.pacer, takeover=takeover)
 
     def _prepare_correction(self, chunk: np.ndarray, cond: torch.Tensor, rs: RoundStats) -> None:
-        """Nothing before the correction runs: its inversion is the learner's job."""
+        """Nothing before the correction runs: :meth:`_correction_noise` is the learner's job."""
 
     def _store_correction(self, prepared: None, chunk: np.ndarray, cond: torch.Tensor,  # noqa: ARG002
                           row: dict[str, Any], rs: RoundStats, stored: list[list[Any]]) -> None:
@@ -204,7 +205,7 @@ class AsyncAdaptation(Adaptation):
 
     def _fit_value(self, stored: list[list[Any]], *, terminated: bool) -> None:
         """A learner job, after the jobs that fill in the stored rows' noise."""
-        self.learner.submit(lambda: Adaptation._fit_value(self, stored, terminated=terminated))
+        self.learner.submit(lambda: self._log_value_fit(stored, terminated=terminated))
 
     # ------------------------------------------------------------------ rounds and the run
     def _play_round(self, rs: RoundStats, bar: tqdm) -> None:

@@ -19,6 +19,7 @@ checkpoint from which ``resume`` continues.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -167,7 +168,8 @@ class Adaptation(RunBase):
 
     def _chunk_steps(self) -> list[str]:
         """The update steps after one chunk (:func:`chunk_update_steps`); without a human (DSRL)
-        SAC only, and no SFT step before the demo buffer has a row."""
+        SAC only, and no SFT step before the demo buffer has a row. The asynchronous loop credits
+        this bound method, so it is resolved in the learner thread when the learner reaches it."""
         cfg = self.cfg
         schedule = cfg.schedule if cfg.uses_human else "rl_only"
         sft = cfg.sft_updates_per_chunk if len(self.demo_buffer) > 0 else 0
@@ -195,8 +197,7 @@ class Adaptation(RunBase):
             return 0.0 if terminated else -1.0
         return float(reward)
 
-    def _log_value_fit(self, rows: list[tuple[dict[str, np.ndarray], torch.Tensor, float]],
-                       *, terminated: bool) -> None:
+    def _log_value_fit(self, rows: Sequence[Sequence[Any]], *, terminated: bool) -> None:
         """Q against the Monte-Carlo return over one episode's stored transitions.
 
         ``rows``: ``(actor_obs, z, reward)`` per chunk. The discounted return is cut at the episode
@@ -275,13 +276,18 @@ class Adaptation(RunBase):
         """Execute ``actions: (n, 7)`` (``takeover``: the human's chunk) and return its result."""
         return execute_chunk(self.env, actions)
 
-    def _prepare_correction(self, chunk: np.ndarray, cond: torch.Tensor,
-                            rs: RoundStats) -> tuple[torch.Tensor | None, torch.Tensor, float]:
-        """Before a correction ``chunk: (H, 7)`` is executed: its ``(RL noise or None, SFT target,
-        error)``, inverted now (the synchronous loop); ``direct`` supervision inverts nothing."""
-        if self.cfg.supervision == "direct":  # no noise target at all (Table 2's third row)
+    def _correction_noise(self, chunk: np.ndarray, cond: torch.Tensor,
+                          rs: RoundStats) -> tuple[torch.Tensor | None, torch.Tensor, float]:
+        """A correction ``chunk: (H, 7)``'s ``(RL noise or None, SFT target, error)``:
+        :meth:`_invert`, or nothing to invert under ``direct`` supervision (Table 2's third row)."""
+        if self.cfg.supervision == "direct":
             return None, torch.zeros(self.steered.actor_noise_shape), NO_INVERSION
         return self._invert(chunk, cond, rs)
+
+    def _prepare_correction(self, chunk: np.ndarray, cond: torch.Tensor, rs: RoundStats) -> Any:
+        """Before a correction is executed: what :meth:`_store_correction` gets as ``prepared``;
+        here :meth:`_correction_noise`, now (the asynchronous loop leaves it to its learner)."""
+        return self._correction_noise(chunk, cond, rs)
 
     def _store_correction(self, prepared: Any, chunk: np.ndarray, cond: torch.Tensor,  # noqa: ARG002
                           row: dict[str, Any], rs: RoundStats, stored: list[list[Any]]) -> None:
@@ -309,7 +315,7 @@ class Adaptation(RunBase):
 
     def _fit_value(self, stored: list[list[Any]], *, terminated: bool) -> None:
         """After a post-warm-up episode: :meth:`_log_value_fit` over its stored rows."""
-        self._log_value_fit([tuple(r) for r in stored], terminated=terminated)
+        self._log_value_fit(stored, terminated=terminated)
 
     def _episode(self, rs: RoundStats, *, pure: bool, bar: tqdm) -> None:
         cfg, st = self.cfg, self.state

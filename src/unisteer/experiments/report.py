@@ -53,10 +53,11 @@ ZERO = "zero_noise"
 """Table 1's learning-free reference column: the base policy decoded from z = 0."""
 
 DIAGNOSTICS = 5
+"""Key of the diagnostics section among the numbered tables (written after Table 4)."""
 RUNS = 6
+"""Key of the run-by-run section (runs.md), written after the diagnostics."""
 LAST_K = 3
 """runs.md: the evaluations averaged beside the final one (a supplement; the tables use the final)."""
-"""Key of the diagnostics section among the numbered tables (written after Table 4)."""
 
 RAW_FILES = ("config.json", "summary.json", "metrics.jsonl")
 

@@ -152,7 +152,8 @@ def per_run_table(rows: list[dict[str, Any]], last_k: int) -> str:
     its final Overall success in both modes, the mean of its last ``last_k`` evaluations (``mode``),
     its OOD success (``mode``), its human control steps and its wall time; then, per method, the
     average over tasks (of the mean over the seeds finished) of the final and of the last-``last_k``
-    Overall. ``–`` where a task has no OOD split or a run has no wall time on record."""
+    Overall, over the runs that have both. ``–`` where a task has no OOD split or a run has no
+    wall time on record."""
 
     def p(x: float | None) -> str:
         return "–" if x is None else f"{100 * x:.0f}"
@@ -178,13 +179,14 @@ def per_run_table(rows: list[dict[str, Any]], last_k: int) -> str:
               "20-trial snapshot moves the figure):", "",
               f"| Method | final | last {last_k} | runs |", "|---|---:|---:|---:|"]
     for method in dict.fromkeys(r["method"] for r in rows):
-        mine = [r for r in rows if r["method"] == method]
+        # the same runs in both columns: those with both figures
+        mine = [r for r in rows
+                if r["method"] == method and r["mode"] is not None and r["mode_last"] is not None]
         cells = []
         for key in ("mode", "mode_last"):
-            tasks = {}
+            tasks: dict[str, list[float]] = {}
             for r in mine:
-                if r[key] is not None:
-                    tasks.setdefault(r["task"], []).append(r[key])
+                tasks.setdefault(r["task"], []).append(r[key])
             means = [sum(v) / len(v) for v in tasks.values()]
             cells.append(p(sum(means) / len(means)) if means else "–")
         lines.append(f"| {METHOD_NAMES.get(method, method)} | {cells[0]} | {cells[1]} | {len(mine)} |")
