@@ -70,10 +70,10 @@ class AsyncOptions:
     freeze_gc: bool = True
     """Move every object alive when the run starts out of the garbage collector's scans
     (``gc.collect(); gc.freeze()``; ``gc.unfreeze()`` after): the modules, torch and the built run
-    are some 300 000 long-lived objects, and a full collection over them takes 140-240 ms on the
-    2-core machine with the interpreter lock held, in either thread a stall of the control thread.
-    None fell inside the 50-second benchmark runs (the A/B in docs/results/async: no measurable
-    difference); it is for long runs. Objects made during the run are still collected."""
+    are some 300 000 long-lived objects, and a full collection over them takes 159-184 ms on the
+    2-core machine with the interpreter lock held (benchmarks/gc_freeze.py), in either thread a
+    stall of the control thread. No measurable difference in the 50-second benchmark runs (the A/B
+    in docs/results/async); it is for long runs. Objects made during the run are still collected."""
 
     def __post_init__(self) -> None:
         if self.pace_hz is not None and not self.pace_hz > 0:
