@@ -295,16 +295,21 @@ def _copy_raw(plan: Plan, out: Path, results: Path) -> None:
         for name in RAW_FILES:
             shutil.copy2(src / name, dst / name)
     if (out / RUNNER_LOG).exists():  # a results page names no path of the machine that made it
-        recs = [json.loads(line) for line in (out / RUNNER_LOG).read_text().splitlines() if line.strip()]
+        recs = runner_records(out)
         lines = [json.dumps({**r, "error": portable(r.get("error"))}) for r in recs]
         (results / RUNNER_LOG).write_text("".join(line + "\n" for line in lines))
+
+
+def runner_records(out: Path) -> list[dict[str, Any]]:
+    """The records of ``out``'s ``runner.jsonl`` (one per executed run attempt), [] without one."""
+    path = out / RUNNER_LOG
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
 
 
 def runtime(out: Path) -> dict[str, Any]:
     """Wall seconds of the executed runs (``runner.jsonl``; resumed pieces add up) and the runs
     whose latest attempt failed and that have not finished since (``failed: {run_dir: error}``)."""
-    path = out / RUNNER_LOG
-    recs = [json.loads(x) for x in path.read_text().splitlines() if x.strip()] if path.exists() else []
+    recs = runner_records(out)
     latest = {r["run_dir"]: r for r in recs}
     failed = {
         d: r.get("error")
@@ -321,12 +326,9 @@ def runtime(out: Path) -> dict[str, Any]:
 def run_wall_seconds(out: Path) -> dict[str, float]:
     """Wall seconds per run directory (relative to ``out``, as ``runner.jsonl`` names it), summed
     over its executions (a resumed run's pieces add up; a failed attempt counts too)."""
-    path = out / RUNNER_LOG
     walls: dict[str, float] = {}
-    for line in path.read_text().splitlines() if path.exists() else []:
-        if line.strip():
-            r = json.loads(line)
-            walls[r["run_dir"]] = walls.get(r["run_dir"], 0.0) + float(r["wall_seconds"])
+    for r in runner_records(out):
+        walls[r["run_dir"]] = walls.get(r["run_dir"], 0.0) + float(r["wall_seconds"])
     return walls
 
 
