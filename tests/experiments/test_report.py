@@ -308,8 +308,10 @@ def test_runs_md_lists_every_finished_run_with_its_effort_and_wall_time(fabricat
         if r["kind"] == "round":
             r["human/steps"] = 100 * r["round"]
     path.write_text("".join(json.dumps(r) + "\n" for r in recs))
-    log = [{"status": "failed", "run_dir": rel, "wall_seconds": 5.0},  # an attempt, then its resume
-           {"status": "done", "run_dir": rel, "wall_seconds": 120.5}]
+    log = [{"status": "failed", "run_dir": rel, "wall_seconds": 5.0, "cpu_seconds": 4.0},  # an attempt,
+           {"status": "done", "run_dir": rel, "wall_seconds": 120.5, "cpu_seconds": 100.2}]  # its resume
+    second = plan.runs[1].run_dir(out).relative_to(out).as_posix()
+    log += [{"status": "done", "run_dir": second, "wall_seconds": 50.0}]  # from before CPU was recorded
     (out / "runner.jsonl").write_text("".join(json.dumps(r) + "\n" for r in log))
     summary = build_report(plan, out, tmp_path / "results")
     text = (tmp_path / "results" / "runs.md").read_text()
@@ -320,11 +322,14 @@ def test_runs_md_lists_every_finished_run_with_its_effort_and_wall_time(fabricat
                 and r[2].lower().replace("-", "_") == first.method)
     # 13/20, 9/20; the last 3 evaluations after the base one are only 2 here: the adapted one
     # without counts (legacy: its `eval/overall` 0.5) and the final 0.65, mean 0.575; 3/4;
-    # 100 + 200 steps; 5 + 120.5 s
-    assert ours[3:5] == ["65", "45"] and ours[6:] == ["75", "300", "126 |"]
+    # 100 + 200 steps; 5 + 120.5 wall s; 4 + 100.2 CPU s
+    assert ours[3:5] == ["65", "45"] and ours[6:] == ["75", "300", "126", "104 |"]
     assert ours[5] in ("57", "58")
-    others = [r for r in rows if r is not ours]
-    assert all(r[-1] == "– |" for r in others)  # no wall time on record for them
+    old = next(r for r in rows if int(r[0][2:]) == plan.runs[1].seed and r[1] == plan.runs[1].task
+               and r[2].lower().replace("-", "_") == plan.runs[1].method)
+    assert old[-2:] == ["50", "– |"]  # wall time on record, CPU time not
+    others = [r for r in rows if r is not ours and r is not old]
+    assert all(r[-2:] == ["–", "– |"] for r in others)  # nothing on record for them
     averages = {line.split(" | ")[0][2:]: line.split(" | ")[1:] for line in text.splitlines()
                 if line.startswith(("| UniSteer |", "| DSRL |"))}
     assert averages["UniSteer"][2] == "6 |" and averages["DSRL"][2] == "6 |"  # 2 tasks x 3 seeds

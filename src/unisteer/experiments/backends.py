@@ -41,20 +41,27 @@ class JobResult:
     """``"ExceptionType: message"`` when the run raised, else ``None``."""
     traceback: str | None = None
     """The formatted traceback (where the run raised) when it did."""
+    cpu_seconds: float | None = None
+    """CPU seconds of the process that ran the job, over the job (``time.process_time``: every
+    thread, user and system; time the process spent stopped or waiting for a core does not
+    count). ``None`` where it was not measured (a job lost with its worker)."""
 
 
 def run_one(execute: Callable[..., float], args: tuple[Any, ...]) -> JobResult:
-    """``execute(*args)`` (it returns the run's wall seconds); an ``Exception`` it raises is caught
-    and returned as the result's error and traceback, so that it crosses process and node
-    boundaries as text (the rest of the plan goes on)."""
-    start = time.perf_counter()
+    """``execute(*args)`` (it returns the run's wall seconds), with the CPU seconds it took
+    measured here; an ``Exception`` it raises is caught and returned as the result's error and
+    traceback, so that it crosses process and node boundaries as text (the rest of the plan goes
+    on)."""
+    start, cpu = time.perf_counter(), time.process_time()
     try:
-        return JobResult(float(execute(*args)))
+        seconds = float(execute(*args))
+        return JobResult(seconds, cpu_seconds=time.process_time() - cpu)
     except Exception as exc:  # recorded by the runner, retried by the next --resume
         return JobResult(
             time.perf_counter() - start,
             f"{type(exc).__name__}: {exc}",
             "".join(traceback.format_exception(exc)),
+            cpu_seconds=time.process_time() - cpu,
         )
 
 

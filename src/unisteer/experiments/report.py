@@ -307,8 +307,10 @@ def runner_records(out: Path) -> list[dict[str, Any]]:
 
 
 def runtime(out: Path) -> dict[str, Any]:
-    """Wall seconds of the executed runs (``runner.jsonl``; resumed pieces add up) and the runs
-    whose latest attempt failed and that have not finished since (``failed: {run_dir: error}``)."""
+    """Wall seconds of the executed runs (``runner.jsonl``; resumed pieces add up), their CPU
+    seconds where recorded (``cpu_seconds_total`` over the ``cpu_records`` that have them: records
+    written before the runner measured CPU time have none) and the runs whose latest attempt failed
+    and that have not finished since (``failed: {run_dir: error}``)."""
     recs = runner_records(out)
     latest = {r["run_dir"]: r for r in recs}
     failed = {
@@ -319,17 +321,23 @@ def runtime(out: Path) -> dict[str, Any]:
     return {
         "runs_executed": len(recs),
         "wall_seconds_total": sum(r["wall_seconds"] for r in recs),
+        "cpu_seconds_total": sum(r["cpu_seconds"] for r in recs if r.get("cpu_seconds") is not None),
+        "cpu_records": sum(r.get("cpu_seconds") is not None for r in recs),
         "failed": failed,
     }
 
 
-def run_wall_seconds(out: Path) -> dict[str, float]:
-    """Wall seconds per run directory (relative to ``out``, as ``runner.jsonl`` names it), summed
-    over its executions (a resumed run's pieces add up; a failed attempt counts too)."""
-    walls: dict[str, float] = {}
+def run_seconds(out: Path) -> dict[str, dict[str, float | None]]:
+    """``{"wall": s, "cpu": s}`` per run directory (relative to ``out``, as ``runner.jsonl`` names
+    it), each summed over its executions (a resumed run's pieces add up; a failed attempt counts
+    too); ``cpu`` is None when any execution has no CPU time on record."""
+    totals: dict[str, dict[str, float | None]] = {}
     for r in runner_records(out):
-        walls[r["run_dir"]] = walls.get(r["run_dir"], 0.0) + float(r["wall_seconds"])
-    return walls
+        t = totals.setdefault(r["run_dir"], {"wall": 0.0, "cpu": 0.0})
+        t["wall"] = float(t["wall"] or 0.0) + float(r["wall_seconds"])
+        cpu = r.get("cpu_seconds")
+        t["cpu"] = None if cpu is None or t["cpu"] is None else t["cpu"] + float(cpu)
+    return totals
 
 
 def per_run_rows(t1: dict[str, Any], out: Path) -> list[dict[str, Any]]:
@@ -337,8 +345,9 @@ def per_run_rows(t1: dict[str, Any], out: Path) -> list[dict[str, Any]]:
     ``seed, task, method, mode, sample, ood`` (final fractions; ``ood`` None for a task without
     that split), ``mode_last`` (the mean Overall in ``mode`` of its last :data:`LAST_K`
     evaluations after the base policy's: how much the final snapshot is the run's level),
-    ``human_steps`` (sum of the rounds' ``human/steps``), ``wall_seconds``."""
-    walls = run_wall_seconds(out)
+    ``human_steps`` (sum of the rounds' ``human/steps``), ``wall_seconds`` and ``cpu_seconds``
+    (:func:`run_seconds`; None where not on record)."""
+    seconds = run_seconds(out)
     rows = []
     for t in t1["tasks"]:
         for m in t1["methods"]:
@@ -352,7 +361,8 @@ def per_run_rows(t1: dict[str, Any], out: Path) -> list[dict[str, Any]]:
                     "mode_last": None if not last or None in last else sum(last) / len(last),
                     "ood": r.success("ood", mode="mode"),
                     "human_steps": int(sum(x.get("human/steps", 0) for x in r.rounds)),
-                    "wall_seconds": walls.get(rel) if rel is not None else None,
+                    "wall_seconds": seconds[rel]["wall"] if rel in seconds else None,
+                    "cpu_seconds": seconds[rel]["cpu"] if rel in seconds else None,
                 })
     return sorted(rows, key=lambda x: x["seed"])  # stable: the plan's order within a seed
 
@@ -429,7 +439,11 @@ def _runtime_lines(rt: dict[str, Any]) -> list[str]:
         lines += ["## Failed runs (not in the tables above; retried by `--resume`)", ""]
         lines += [f"- `{d}`: {err}" for d, err in sorted(rt["failed"].items())] + [""]
     total = rt["wall_seconds_total"] / 60
-    return lines + [f"Runs executed: {rt['runs_executed']}, total run wall time {total:.1f} min.", ""]
+    line = f"Runs executed: {rt['runs_executed']}, total run wall time {total:.1f} min"
+    if rt["cpu_records"]:
+        line += (f"; CPU time {rt['cpu_seconds_total'] / 60:.1f} min over the {rt['cpu_records']} "
+                 "executions that recorded it")
+    return lines + [line + ".", ""]
 
 
 def build_report(plan: Plan, out: Path, results: Path, *, command: str = "") -> dict[str, Any]:

@@ -8,8 +8,9 @@ its checkpoint (``make_run(..., resume=True)``), or, without ``checkpoint.pt`` (
 committed unfinished), is moved to ``<name>.partial-<i>`` and run from the start. The experiment
 folder gets a ``.gitignore`` (:data:`GITIGNORE`) so that ``git add`` takes only the small files.
 Every executed run appends one line to ``out/runner.jsonl``: ``{"run_dir", "task", "label",
-"seed", "wall_seconds", "resumed", "finished_at", "status", "error"}`` (seconds of this process's
-work on it, not counting earlier pieces). A run that raises is recorded as failed (traceback in
+"seed", "wall_seconds", "cpu_seconds", "resumed", "finished_at", "status", "error"}`` (wall and
+CPU seconds of this execution, not counting earlier pieces; the CPU seconds leave out any time the
+worker was stopped or waited for a core, so they are the figure to add up on a shared machine). A run that raises is recorded as failed (traceback in
 ``runner_error.txt``) and the others go on; the command then exits non-zero.
 """
 
@@ -105,17 +106,18 @@ def portable(text: str | None) -> str | None:
     return text.replace(cwd + "/", "").replace(cwd, ".")
 
 
-def _log(out: Path, spec: RunSpec, run_dir: Path, seconds: float, resumed: bool, error: str | None) -> None:
+def _log(out: Path, spec: RunSpec, run_dir: Path, result: JobResult, resumed: bool) -> None:
     rec = {
-        "status": "failed" if error else "done",
+        "status": "failed" if result.error else "done",
         "run_dir": str(run_dir.relative_to(out)),
         "task": spec.task,
         "label": spec.label,
         "seed": spec.seed,
-        "wall_seconds": seconds,
+        "wall_seconds": result.seconds,
+        "cpu_seconds": result.cpu_seconds,
         "resumed": resumed,
         "finished_at": time.strftime("%Y-%m-%dT%H:%M:%S"),
-        "error": portable(error),
+        "error": portable(result.error),
     }
     with (out / RUNNER_LOG).open("a", encoding="utf-8") as f:
         f.write(json.dumps(rec) + "\n")
@@ -145,7 +147,7 @@ def _outcome(out: Path, spec: RunSpec, run_dir: Path, resumed: bool, result: Job
         print(f"run {spec.task}/{spec.label}/seed{spec.seed} FAILED: {result.error}", file=sys.stderr)
     else:
         (run_dir / ERROR_FILE).unlink(missing_ok=True)
-    _log(out, spec, run_dir, result.seconds, resumed, result.error)
+    _log(out, spec, run_dir, result, resumed)
     return RunOutcome(run_dir, "failed" if result.error else "done", result.seconds, result.error)
 
 

@@ -150,10 +150,10 @@ def human_effort_table(data: dict[str, Any], expected: int) -> str:
 def per_run_table(rows: list[dict[str, Any]], last_k: int) -> str:
     """One line per finished Table 1 run (``rows`` from :func:`unisteer.experiments.report.per_run_rows`):
     its final Overall success in both modes, the mean of its last ``last_k`` evaluations (``mode``),
-    its OOD success (``mode``), its human control steps and its wall time; then, per method, the
+    its OOD success (``mode``), its human control steps, its wall and CPU time; then, per method, the
     average over tasks (of the mean over the seeds finished) of the final and of the last-``last_k``
     Overall, over the runs that have both. ``–`` where a task has no OOD split or a run has no
-    wall time on record."""
+    wall (or CPU) time on record."""
 
     def p(x: float | None) -> str:
         return "–" if x is None else f"{100 * x:.0f}"
@@ -161,18 +161,23 @@ def per_run_table(rows: list[dict[str, Any]], last_k: int) -> str:
     lines = [
         "Every finished run: final Overall success (%) in the `mode` / `sample` evaluation, the mean "
         f"`mode` Overall of its last {last_k} evaluations, OOD (`mode`), human control steps over "
-        "the run (`human/steps`), wall seconds of its executions (`runner.jsonl`; resumed pieces add up):",
+        "the run (`human/steps`), wall and CPU seconds of its executions (`runner.jsonl`; resumed "
+        "pieces add up; the CPU seconds leave out time the run was stopped or waited for a core, and "
+        "are – for runs made before the runner recorded them):",
         "",
         f"| Seed | Task | Method | Overall, mode | Overall, sample | mode, last {last_k} | OOD, mode "
-        "| Human control steps | Wall s |",
-        "|---:|---|---|---:|---:|---:|---:|---:|---:|",
+        "| Human control steps | Wall s | CPU s |",
+        "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
+
+    def s(x: float | None) -> str:
+        return "–" if x is None else f"{x:.0f}"
+
     for r in rows:
-        wall = "–" if r["wall_seconds"] is None else f"{r['wall_seconds']:.0f}"
         lines.append(
             f"| {r['seed']} | {r['task']} | {METHOD_NAMES.get(r['method'], r['method'])} | "
             f"{p(r['mode'])} | {p(r['sample'])} | {p(r['mode_last'])} | {p(r['ood'])} | "
-            f"{r['human_steps']} | {wall} |"
+            f"{r['human_steps']} | {s(r['wall_seconds'])} | {s(r.get('cpu_seconds'))} |"
         )
     lines += ["", f"Average over tasks of the mean over seeds (`mode` Overall, %): the final evaluation "
               f"(the tables' figure) and the mean of the last {last_k} (a supplement: how much one "
