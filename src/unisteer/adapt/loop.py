@@ -28,7 +28,7 @@ from tqdm.auto import tqdm
 
 from unisteer.adapt.learner import actor_obs_spec, build_noise_agent
 from unisteer.adapt.run import ReplayCheck, RoundStats, RunBase
-from unisteer.adapt.steered import SteeredAgent
+from unisteer.adapt.steered import SteeredAgent, SteeredPolicy
 from unisteer.adapt.supervision import direct_update, sft_update
 from unisteer.envs import execute_chunk
 from unisteer.rl import DemoBuffer, ReplayBuffer, reduce_ensemble, sample_mixed
@@ -57,6 +57,17 @@ def chunk_update_steps(schedule: str, *, rl_updates: int, sft_updates: int) -> l
     counts = {"rl": rl_updates if "rl" in order else 0, "sft": sft_updates if "sft" in order else 0}
     return [step for i in range(max(counts.values(), default=0)) for step in order if i < counts[step]]
 """``inversion_error`` of a demo row under direct action supervision (no noise target exists)."""
+
+
+def decide_chunk(steered: SteeredPolicy, human: Any, env: Any, obs: dict[str, np.ndarray],
+                 z: torch.Tensor, cond: torch.Tensor) -> tuple[np.ndarray, bool]:
+    """The chunk to execute at a boundary and whether it is the human's: the proposal
+    ``G(s, z): (H, 7)`` (environment units, decoded once from ``z: (1, *actor_noise_shape)`` and
+    ``cond: (1, C)``), shown to ``human`` (None: no human), who may replace it with a correction."""
+    proposed = steered.decode(z, cond)[0]
+    decision = human.intervene(env, obs, proposed) if human else None
+    corrected = decision is not None and decision.chunk is not None
+    return (decision.chunk if corrected else proposed), corrected
 
 
 class Adaptation(RunBase):
@@ -327,22 +338,17 @@ class Adaptation(RunBase):
         human_chunks = policy_chunks = 0
         prev_human = False
         stored: list[list[Any]] = []  # [actor_obs, noise, reward] per chunk with a noise
-        cond = self.steered.encode(obs)  # once per chunk: the decoder's and (prefix) the actor's
-        actor_obs = self.steered.actor_obs(obs, cond=cond)
+        cond, actor_obs = self.steered.observe(obs)  # once per chunk
         while True:
             self._chunk_boundary()
             if warm:  # the base policy's N(0, I), in the actor's parametrisation
                 z = torch.randn((1, *self.steered.actor_noise_shape), generator=self.noise_gen)
             else:
                 z = self._act(self._actor_batch(actor_obs))
-            proposed = self.steered.decode(z, cond)[0]
-            decision = self.human.intervene(self.env, obs, proposed) if self.human else None
-            corrected = decision is not None and decision.chunk is not None
-            chunk = decision.chunk if corrected else proposed
+            chunk, corrected = decide_chunk(self.steered, self.human, self.env, obs, z, cond)
             prepared = self._prepare_correction(chunk, cond, rs) if corrected else None
             res = self._execute(chunk[: self.steered.execute_steps], takeover=corrected)
-            next_cond = self.steered.encode(res.obs)
-            next_actor_obs = self.steered.actor_obs(res.obs, cond=next_cond)
+            next_cond, next_actor_obs = self.steered.observe(res.obs)
             row = {"obs": actor_obs, "reward": self._chunk_reward(res.reward, res.terminated),
                    "next_obs": next_actor_obs,
                    "flags": dict(terminated=res.terminated, truncated=res.truncated)}

@@ -49,8 +49,8 @@ from tqdm.auto import tqdm
 
 from unisteer.adapt.asynchronous import ActingCopy, LearnerError, Pacer, WeightBoard, paced_chunk
 from unisteer.adapt.config import AdaptConfig
-from unisteer.adapt.loop import Adaptation
-from unisteer.adapt.run import CONTROL_HZ, RoundStats
+from unisteer.adapt.loop import Adaptation, decide_chunk
+from unisteer.adapt.run import CONTROL_HZ, RoundStats, reset_training_episode
 
 
 @dataclass
@@ -131,18 +131,13 @@ class SimWorker:
         return self.slot, self.incarnation
 
     def _start_episode(self) -> None:
-        from unisteer.envs import ID, OOD
-
         rng = np.random.default_rng([*self.seed, self.episodes])
-        split = OOD if rng.random() < self.cfg.ood_fraction else ID
-        placement = self.task_cls.region(split).sample(rng)
-        self.obs, _ = self.env.reset(seed=int(rng.integers(2**31 - 1)), options={"placement": placement})
+        self.obs = reset_training_episode(self.env, self.task_cls, rng, self.cfg.ood_fraction)
         self.pure = self.human is not None and self.pure_grants > 0
         self.pure_grants -= int(self.pure)
         if self.human:
             self.human.begin_episode(self.env, pure=self.pure)
-        self.cond = self.steered.encode(self.obs)
-        self.actor_obs = self.steered.actor_obs(self.obs, cond=self.cond)
+        self.cond, self.actor_obs = self.steered.observe(self.obs)
         self.human_chunks = self.policy_chunks = 0
         self.prev_human = False
 
@@ -180,13 +175,9 @@ class SimWorker:
                 z = torch.randn((1, *self.steered.actor_noise_shape), generator=self.noise_gen)
             else:
                 z = self.acting.act({k: v[None] for k, v in self.actor_obs.items()})
-            proposed = self.steered.decode(z, self.cond)[0]
-            decision = self.human.intervene(self.env, self.obs, proposed) if self.human else None
-            corrected = decision is not None and decision.chunk is not None
-            chunk = decision.chunk if corrected else proposed
+            chunk, corrected = decide_chunk(self.steered, self.human, self.env, self.obs, z, self.cond)
             res = self._execute(chunk[: self.steered.execute_steps], takeover=corrected)
-            next_cond = self.steered.encode(res.obs)
-            next_actor_obs = self.steered.actor_obs(res.obs, cond=next_cond)
+            next_cond, next_actor_obs = self.steered.observe(res.obs)
             row = {"actor_obs": self.actor_obs, "reward": float(res.reward), "next_actor_obs": next_actor_obs,
                    "flags": {"terminated": res.terminated, "truncated": res.truncated}, "steps": res.steps,
                    "corrected": corrected, "new_intervention": corrected and not self.prev_human,

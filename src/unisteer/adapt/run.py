@@ -228,6 +228,17 @@ def check_scene_run(cfg: AdaptConfig) -> None:
                          "(--human DEVICE)")
 
 
+def reset_training_episode(env: Any, task_cls: Any, rng: np.random.Generator,
+                           ood_fraction: float) -> dict[str, np.ndarray]:
+    """Reset ``env`` for one training episode and return its first observation: a placement from
+    ``task_cls``'s OOD region with probability ``ood_fraction``, else from its ID region, and the
+    reset's seed, all drawn from ``rng`` (one fresh generator per episode keeps it stateless)."""
+    split = OOD if rng.random() < ood_fraction else ID
+    placement = task_cls.region(split).sample(rng)
+    obs, _ = env.reset(seed=int(rng.integers(2**31 - 1)), options={"placement": placement})
+    return obs
+
+
 class RunBase:
     """One run of a method in ``run_dir`` (new, or resumed from its checkpoint with ``resume=True``).
 
@@ -372,14 +383,10 @@ class RunBase:
             self._train_count[k] = self._train_count.get(k, 0) + 1
 
     def start_episode(self) -> dict[str, np.ndarray]:
-        """Reset the environment for training episode ``state.episodes``: a placement from the OOD
-        region with probability ``ood_fraction``, else from the ID region (stateless, seeded)."""
-        cfg = self.cfg
-        rng = np.random.default_rng([cfg.seed, self.state.episodes])
-        split = OOD if rng.random() < cfg.ood_fraction else ID
-        placement = self.task_cls.region(split).sample(rng)
-        obs, _ = self.env.reset(seed=int(rng.integers(2**31 - 1)), options={"placement": placement})
-        return obs
+        """Reset the environment for training episode ``state.episodes``
+        (:func:`reset_training_episode`, seeded by the run's seed and the episode's index)."""
+        rng = np.random.default_rng([self.cfg.seed, self.state.episodes])
+        return reset_training_episode(self.env, self.task_cls, rng, self.cfg.ood_fraction)
 
     def _clock(self, t0: float) -> dict[str, float]:
         wall = self.state.wall_seconds + (time.perf_counter() - t0)

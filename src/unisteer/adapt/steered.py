@@ -132,6 +132,12 @@ class SteeredPolicy:
                 out[cam] = np.asarray(obs[cam], np.uint8)
         return out
 
+    def observe(self, obs: Mapping[str, Any]) -> tuple[torch.Tensor, dict[str, np.ndarray]]:
+        """``(cond: (1, C), actor_obs)`` of one (unbatched) observation at a chunk boundary: the
+        decoder's condition (:meth:`encode`, once) and the actor's view of it (:meth:`actor_obs`)."""
+        cond = self.encode(obs)
+        return cond, self.actor_obs(obs, cond=cond)
+
     def encode(self, obs: Mapping[str, Any]) -> torch.Tensor:
         """``cond: (B, C)`` for one observation (unbatched arrays) or a batch; once per chunk."""
         unbatched = np.asarray(obs["state"]).ndim == 1
