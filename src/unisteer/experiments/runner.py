@@ -10,8 +10,9 @@ folder gets a ``.gitignore`` (:data:`GITIGNORE`) so that ``git add`` takes only 
 Every executed run appends one line to ``out/runner.jsonl``: ``{"run_dir", "task", "label",
 "seed", "wall_seconds", "cpu_seconds", "resumed", "finished_at", "status", "error"}`` (wall and
 CPU seconds of this execution, not counting earlier pieces; the CPU seconds leave out any time the
-worker was stopped or waited for a core, so they are the figure to add up on a shared machine). A run that raises is recorded as failed (traceback in
-``runner_error.txt``) and the others go on; the command then exits non-zero.
+worker was stopped or waited for a core, so they are the figure to add up on a shared machine).
+A run that raises is recorded as failed (traceback in ``runner_error.txt``) and the others go on;
+the command then exits non-zero.
 """
 
 from __future__ import annotations
