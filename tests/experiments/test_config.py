@@ -64,6 +64,15 @@ def test_a_method_cannot_get_its_own_shared_setting():
             tables=(1,),
             table1=get_preset("quick").table1.__class__(tasks=("pick_spoon",)),
         )
+    for field_name, value in (("base", "task"), ("human", {"reaction_chunks": 0})):
+        with pytest.raises(ValueError, match="same for every method"):  # the base policy, the human
+            ExperimentPreset(
+                name="x",
+                budget_env_steps={"pick_spoon": 100},
+                method_overrides={"dagger": {field_name: value}},
+                tables=(1,),
+                table1=get_preset("quick").table1.__class__(tasks=("pick_spoon",)),
+            )
     with pytest.raises(ValueError, match="unknown AdaptConfig fields"):
         get_preset("quick", common={"noise_bund": 2.0})
     with pytest.raises(ValueError, match="no budget"):

@@ -61,6 +61,7 @@ SHARED_FIELDS: frozenset[str] = frozenset(
         "reward",
         "discount",
         "policy_preset",
+        "base",
         "n_demos",
         "policy_seed",
         "policy_steps",
@@ -69,6 +70,7 @@ SHARED_FIELDS: frozenset[str] = frozenset(
         "execute_steps",
         "obs_mode",
         "shift",
+        "human",
     }
 )
 """AdaptConfig fields every method must share (set in ``common``, never per method or variant)."""
