@@ -336,3 +336,42 @@ def test_runs_md_lists_every_finished_run_with_its_effort_and_wall_time(fabricat
     dsrl_final = summary["modes"]["mode"]["dsrl"]["average"]["overall"]  # Table 1's own average
     assert averages["DSRL"][0] == f"{100 * dsrl_final:.0f}"
     assert "## Table 1 run by run" in (tmp_path / "results" / "tables.md").read_text()
+
+
+def test_table3_is_computed_once_per_set_of_corrections(tmp_path, monkeypatch):
+    import dataclasses
+
+    import numpy as np
+
+    import unisteer.experiments.report as report
+    from unisteer.experiments.inversion_table import Corrections
+    from unisteer.experiments.presets import get_preset
+
+    policy = tmp_path / "policy"
+    policy.mkdir()
+    (policy / "model.safetensors").write_bytes(b"weights")
+    sets = [Corrections(str(policy), np.zeros((3, 5), np.float32), np.ones((3, 4, 7), np.float32))]
+    calls = []
+
+    def fake_table(s, cfg):
+        calls.append(len(s[0].state))
+        return [{"solver": "fixed_point", "M": 16, "samples": len(s[0].state), "seconds_per_sample": 0.1}]
+
+    monkeypatch.setattr(report, "inversion_table", fake_table)
+    preset, results = get_preset("quick"), tmp_path / "results"
+    results.mkdir()
+    first = report.table3_rows(sets, preset, results)
+    assert calls == [3] and json.loads((results / "table3_inversion.json").read_text()) == first
+    assert report.table3_rows(sets, preset, results) == first and calls == [3]  # reused
+    changed = [dataclasses.replace(sets[0], action_h=sets[0].action_h * 2)]
+    report.table3_rows(changed, preset, results)  # another correction: computed again
+    assert calls == [3, 3]
+    (policy / "model.safetensors").write_bytes(b"other weights")  # another base policy: again
+    report.table3_rows(changed, preset, results)
+    assert calls == [3, 3, 3]
+    other = dataclasses.replace(preset, table3=dataclasses.replace(preset.table3, max_samples=2))  # again
+    report.table3_rows(changed, other, results)
+    assert calls == [3, 3, 3, 3]
+    (results / "table3_inputs.json").write_text("{not json")  # a damaged cache: computed again
+    assert report.table3_rows(changed, other, results) == first and calls == [3, 3, 3, 3, 3]
+    assert report.table3_rows(changed, other, results) == first and len(calls) == 5

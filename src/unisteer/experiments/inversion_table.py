@@ -13,8 +13,9 @@ corrections it solved (``batch_size`` per call; 1 is the online setting).
 
 from __future__ import annotations
 
+import hashlib
 import json
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -64,6 +65,19 @@ def collect_corrections(run_dirs: list[Path]) -> list[Corrections]:
         Corrections(p, np.concatenate([s for s, _ in g]), np.concatenate([a for _, a in g]))
         for p, g in groups.items()
     ]
+
+
+def corrections_fingerprint(sets: list[Corrections], cfg: Table3Config) -> str:
+    """SHA-256 (hex) of everything Table 3's figures are computed from: the solver settings
+    (``cfg``), and per base policy its weights (``model.safetensors``), the corrections' states and
+    chunks; not where the files are. Equal fingerprints: the same table, up to its timings."""
+    h = hashlib.sha256(json.dumps(asdict(cfg), sort_keys=True).encode())
+    for c in sets:
+        h.update((Path(c.policy_dir) / "model.safetensors").read_bytes())
+        for a in (c.state, c.action_h):
+            h.update(repr((a.dtype.str, a.shape)).encode())
+            h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
 
 
 def _subsample(sets: list[Corrections], max_samples: int | None) -> list[Corrections]:

@@ -12,8 +12,10 @@ Files (``results_dir``)::
                                ``zero_noise``, see experiments.reference) + seeds, budget, human effort,
                                the other tables' numbers and the targets (see build_summary)
     figure3.json, table3_inversion.json   the plotted / tabulated numbers
+    table3_inputs.json         the fingerprint of Table 3's inputs (a rebuild with the same
+                               corrections reuses table3_inversion.json: :func:`table3_rows`)
     runs/<task>/<label>/seed<k>/{config,summary}.json, metrics.jsonl   raw copies of each run
-    runner.jsonl               wall seconds of every executed run (copied from the experiment folder)
+    runner.jsonl               wall and CPU seconds of every executed run (copied from the experiment folder)
 """
 
 from __future__ import annotations
@@ -43,7 +45,7 @@ from unisteer.experiments.aggregate import (
     training_time,
 )
 from unisteer.experiments.config import ExperimentPreset
-from unisteer.experiments.inversion_table import collect_corrections, inversion_table
+from unisteer.experiments.inversion_table import collect_corrections, corrections_fingerprint, inversion_table
 from unisteer.experiments.plan import Cell, Plan
 from unisteer.experiments.plots import effort_per_round, plot_composition, plot_success_curves
 from unisteer.experiments.reference import zero_noise_reference
@@ -388,6 +390,30 @@ def _report_table1(t1: dict[str, Any], n: int, results: Path, files: dict[int, s
     files[RUNS] = tb.per_run_table(per_run_rows(t1, out), LAST_K)
 
 
+TABLE3_ROWS, TABLE3_INPUTS = "table3_inversion.json", "table3_inputs.json"
+
+
+def table3_rows(sets: list[Any], preset: ExperimentPreset, results: Path) -> list[dict[str, Any]]:
+    """Table 3's rows for the corrections ``sets``: those of ``results`` when its
+    ``table3_inputs.json`` holds the same :func:`corrections_fingerprint` (rebuilding a report
+    does not invert the same corrections again; the timings are then that earlier build's), else
+    computed now and written with their fingerprint. A cache that does not parse is recomputed."""
+    key = corrections_fingerprint(sets, preset.table3)
+    rows_path, key_path = results / TABLE3_ROWS, results / TABLE3_INPUTS
+    if rows_path.exists() and key_path.exists():
+        try:
+            cached = json.loads(key_path.read_text()).get("fingerprint")
+            rows = json.loads(rows_path.read_text())
+        except (ValueError, AttributeError):  # a damaged cache
+            cached, rows = None, None  # computed again below
+        if cached == key and isinstance(rows, list):
+            return rows
+    rows = inversion_table(sets, preset.table3)
+    rows_path.write_text(json.dumps(rows, indent=2))
+    key_path.write_text(json.dumps({"fingerprint": key}) + "\n")
+    return rows
+
+
 def _report_tables_2_to_4(plan: Plan, out: Path, t1: dict[str, Any] | None, results: Path,
                           files: dict[int, str], extra: dict[str, Any]) -> None:
     """Tables 2 (supervision), 3 (inversion of the Table 1 UniSteer runs' corrections), 4 (schedules)."""
@@ -398,8 +424,7 @@ def _report_tables_2_to_4(plan: Plan, out: Path, t1: dict[str, Any] | None, resu
         extra["table2"] = _stat_tree(t2)
     if 3 in preset.tables and t1 is not None and "unisteer" in t1["runs"]:
         dirs = [r.run_dir for runs in t1["runs"]["unisteer"].values() for r in runs]
-        rows = inversion_table(collect_corrections(dirs), preset.table3)
-        (results / "table3_inversion.json").write_text(json.dumps(rows, indent=2))
+        rows = table3_rows(collect_corrections(dirs), preset, results)
         files[3] = tb.table3(rows)
         extra["table3"] = rows
     if 4 in preset.tables:
