@@ -35,6 +35,7 @@ from unisteer.rl import DemoBuffer, ReplayBuffer, reduce_ensemble, sample_mixed
 from unisteer.rl.journal import JournalError, rewind_journal, scan_journal
 
 NO_INVERSION = -1.0
+"""``inversion_error`` of a demo row under direct action supervision (no noise target exists)."""
 
 SCHEDULE_ORDER: dict[str, tuple[str, ...]] = {
     "sft_then_rl": ("sft", "rl"),  # each pair: an SFT step, then a SAC step (the paper's order)
@@ -56,7 +57,6 @@ def chunk_update_steps(schedule: str, *, rl_updates: int, sft_updates: int) -> l
     order = SCHEDULE_ORDER[schedule]
     counts = {"rl": rl_updates if "rl" in order else 0, "sft": sft_updates if "sft" in order else 0}
     return [step for i in range(max(counts.values(), default=0)) for step in order if i < counts[step]]
-"""``inversion_error`` of a demo row under direct action supervision (no noise target exists)."""
 
 
 def decide_chunk(steered: SteeredPolicy, human: Any, env: Any, obs: dict[str, np.ndarray],
