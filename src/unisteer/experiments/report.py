@@ -45,7 +45,12 @@ from unisteer.experiments.aggregate import (
     training_time,
 )
 from unisteer.experiments.config import ExperimentPreset
-from unisteer.experiments.inversion_table import collect_corrections, corrections_fingerprint, inversion_table
+from unisteer.experiments.inversion_table import (
+    Corrections,
+    collect_corrections,
+    corrections_fingerprint,
+    inversion_table,
+)
 from unisteer.experiments.plan import Cell, Plan
 from unisteer.experiments.plots import effort_per_round, plot_composition, plot_success_curves
 from unisteer.experiments.reference import zero_noise_reference
@@ -393,7 +398,7 @@ def _report_table1(t1: dict[str, Any], n: int, results: Path, files: dict[int, s
 TABLE3_ROWS, TABLE3_INPUTS = "table3_inversion.json", "table3_inputs.json"
 
 
-def table3_rows(sets: list[Any], preset: ExperimentPreset, results: Path) -> list[dict[str, Any]]:
+def table3_rows(sets: list[Corrections], preset: ExperimentPreset, results: Path) -> list[dict[str, Any]]:
     """Table 3's rows for the corrections ``sets``: those of ``results`` when its
     ``table3_inputs.json`` holds the same :func:`corrections_fingerprint` (rebuilding a report
     does not invert the same corrections again; the timings are then that earlier build's), else
