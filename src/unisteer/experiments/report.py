@@ -338,13 +338,14 @@ def run_seconds(out: Path) -> dict[str, dict[str, float | None]]:
     """``{"wall": s, "cpu": s}`` per run directory (relative to ``out``, as ``runner.jsonl`` names
     it), each summed over its executions (a resumed run's pieces add up; a failed attempt counts
     too); ``cpu`` is None when any execution has no CPU time on record."""
-    totals: dict[str, dict[str, float | None]] = {}
+    walls: dict[str, float] = {}
+    cpus: dict[str, float | None] = {}
     for r in runner_records(out):
-        t = totals.setdefault(r["run_dir"], {"wall": 0.0, "cpu": 0.0})
-        t["wall"] = float(t["wall"] or 0.0) + float(r["wall_seconds"])
-        cpu = r.get("cpu_seconds")
-        t["cpu"] = None if cpu is None or t["cpu"] is None else t["cpu"] + float(cpu)
-    return totals
+        d, cpu = r["run_dir"], r.get("cpu_seconds")
+        walls[d] = walls.get(d, 0.0) + float(r["wall_seconds"])
+        before = cpus.get(d, 0.0)
+        cpus[d] = None if cpu is None or before is None else before + float(cpu)
+    return {d: {"wall": walls[d], "cpu": cpus[d]} for d in walls}
 
 
 def per_run_rows(t1: dict[str, Any], out: Path) -> list[dict[str, Any]]:

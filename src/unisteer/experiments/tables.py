@@ -158,6 +158,9 @@ def per_run_table(rows: list[dict[str, Any]], last_k: int) -> str:
     def p(x: float | None) -> str:
         return "–" if x is None else f"{100 * x:.0f}"
 
+    def s(x: float | None) -> str:
+        return "–" if x is None else f"{x:.0f}"
+
     lines = [
         "Every finished run: final Overall success (%) in the `mode` / `sample` evaluation, the mean "
         f"`mode` Overall of its last {last_k} evaluations, OOD (`mode`), human control steps over "
@@ -169,15 +172,11 @@ def per_run_table(rows: list[dict[str, Any]], last_k: int) -> str:
         "| Human control steps | Wall s | CPU s |",
         "|---:|---|---|---:|---:|---:|---:|---:|---:|---:|",
     ]
-
-    def s(x: float | None) -> str:
-        return "–" if x is None else f"{x:.0f}"
-
     for r in rows:
         lines.append(
             f"| {r['seed']} | {r['task']} | {METHOD_NAMES.get(r['method'], r['method'])} | "
             f"{p(r['mode'])} | {p(r['sample'])} | {p(r['mode_last'])} | {p(r['ood'])} | "
-            f"{r['human_steps']} | {s(r['wall_seconds'])} | {s(r.get('cpu_seconds'))} |"
+            f"{r['human_steps']} | {s(r['wall_seconds'])} | {s(r['cpu_seconds'])} |"
         )
     lines += ["", f"Average over tasks of the mean over seeds (`mode` Overall, %): the final evaluation "
               f"(the tables' figure) and the mean of the last {last_k} (a supplement: how much one "
