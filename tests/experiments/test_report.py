@@ -293,6 +293,26 @@ def test_curves_over_human_steps_and_the_time_to_80():
     assert time_to(grid, np.array([0.1, 0.5, 0.7, 0.79]), 0.8) is None
 
 
+def test_the_last3_curve_needs_more_than_one_lucky_evaluation():
+    from pathlib import Path
+
+    from unisteer.experiments.aggregate import RunResult, average_curve, success_curve, time_to
+
+    overall = [0.1, 0.9, 0.5, 0.8, 0.9, 1.0]
+    evals = [{"round": k, "env_steps": 100 * k, "eval/overall": v} for k, v in enumerate(overall)]
+    run = RunResult(Path("r"), {"config": {"seed": 0}}, evals, [])
+    assert success_curve(run, "env_steps")[1].tolist() == overall
+    last3 = success_curve(run, "env_steps", window=3)[1]
+    np.testing.assert_allclose(last3, [0.1, 0.5, 0.5, 2.2 / 3, 2.2 / 3, 0.9])
+    grid = np.arange(0.0, 600.0, 50.0)
+    raw = average_curve({"t": [run]}, "env_steps", grid)[0]
+    smooth = average_curve({"t": [run]}, "env_steps", grid, window=3)[0]
+    assert time_to(grid, raw, 0.8) == 100.0  # the lucky second evaluation
+    assert time_to(grid, smooth, 0.8) == 500.0  # three good ones in a row
+    with pytest.raises(ValueError, match="window"):
+        success_curve(run, "env_steps", window=0)
+
+
 def test_runs_md_lists_every_finished_run_with_its_effort_and_wall_time(fabricated, tmp_path):
     plan, out = fabricated
     first = plan.runs[0]  # a run whose final evaluation has both modes' counts

@@ -350,10 +350,22 @@ def eval_x(run: RunResult, x_key: str) -> np.ndarray:
                        for e in run.evals], np.float64)
 
 
-def success_curve(run: RunResult, x_key: str) -> tuple[np.ndarray, np.ndarray]:
-    """``(x, overall)`` of every evaluation of ``run`` (x: see :func:`eval_x`)."""
+def success_curve(run: RunResult, x_key: str, *, window: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """``(x, overall)`` of every evaluation of ``run`` (x: see :func:`eval_x`).
+
+    ``window > 1``: each evaluation's success is replaced by the mean over it and the
+    ``window - 1`` evaluations before it (fewer at the start), the "last-3 mean" of the tables
+    followed along the run; one lucky 20-episode evaluation does not then count as a level reached.
+    """
+    if window < 1:
+        raise ValueError(f"window must be at least 1, got {window}")
     x = eval_x(run, x_key)
     y = np.asarray([e["eval/overall"] for e in run.evals], np.float64)
+    if window > 1 and len(y):
+        total = np.concatenate([[0.0], np.cumsum(y)])
+        end = np.arange(1, len(y) + 1)
+        start = np.maximum(end - window, 0)
+        y = (total[end] - total[start]) / (end - start)
     return x, y
 
 
@@ -394,14 +406,16 @@ def step_interp(x: np.ndarray, y: np.ndarray, grid: np.ndarray) -> np.ndarray:
 
 
 def average_curve(
-    per_task: dict[str, Sequence[RunResult]], x_key: str, grid: np.ndarray
+    per_task: dict[str, Sequence[RunResult]], x_key: str, grid: np.ndarray, *, window: int = 1
 ) -> tuple[np.ndarray, np.ndarray, int]:
     """Success over ``grid`` averaged over tasks: ``(mean over seeds, std over seeds, n seeds)``
-    of each seed's task-averaged curve, using the seeds finished on every task."""
+    of each seed's task-averaged curve, using the seeds finished on every task (``window``: see
+    :func:`success_curve`)."""
     by_seed = [{r.seed: r for r in runs} for runs in per_task.values()]
     seeds = sorted(set.intersection(*(set(d) for d in by_seed))) if by_seed else []
     curves = np.asarray(
-        [np.mean([step_interp(*success_curve(d[s], x_key), grid) for d in by_seed], axis=0) for s in seeds]
+        [np.mean([step_interp(*success_curve(d[s], x_key, window=window), grid) for d in by_seed], axis=0)
+         for s in seeds]
     )
     if not len(curves):
         return np.full_like(grid, math.nan), np.full_like(grid, math.nan), 0

@@ -147,6 +147,7 @@ def plot_success_curves(
                 "n_seeds": n,
                 "human_per_run": effort,
                 "time_to_80": time_to(grid, mean, 0.8),
+                "time_to_80_last3": time_to(grid, average_curve(per_task, x_key, grid, window=3)[0], 0.8),
             }
         ax.set_xlabel(label)
         ax.grid(alpha=0.3)

@@ -385,8 +385,8 @@ def _report_table1(t1: dict[str, Any], n: int, results: Path, files: dict[int, s
     )
     fig_b = plot_success_curves(t1["runs"], results / "figure3b_success.png")
     files[1] += "\n\n" + tb.time_to_80_table(fig_b)
-    extra["time_to_80"] = {m: {x: fig_b[x][m]["time_to_80"] for x in fig_b if m in fig_b[x]}
-                           for m in t1["methods"]}
+    for key in ("time_to_80", "time_to_80_last3"):
+        extra[key] = {m: {x: fig_b[x][m][key] for x in fig_b if m in fig_b[x]} for m in t1["methods"]}
     human = {m: effort_per_round([r for rs in t1["runs"][m].values() for r in rs]) for m in t1["methods"]}
     (results / "figure3.json").write_text(json.dumps({"composition": fig_a, "success": fig_b,
                                                       "human_per_round": human}))

@@ -352,21 +352,27 @@ def targets_table(targets: dict[str, Any]) -> str:
 
 def time_to_80_table(curves: dict[str, dict[str, dict[str, Any]]]) -> str:
     """When each method's mean success curve (Figure 3b: averaged over the tasks, over the seeds
-    finished on every task) first reaches 80 % (``time_to_80`` of each curve): in env steps (and
-    robot minutes), human control steps and adaptation wall-clock; "not reached" otherwise."""
+    finished on every task) first reaches 80 %: in env steps (and robot minutes), human control
+    steps and adaptation wall-clock; "not reached" otherwise. Two readings per method: the curve
+    of the evaluations as they are (``time_to_80``) and of each run's last-3 mean
+    (``time_to_80_last3``), which one lucky 20-episode evaluation does not reach alone."""
 
-    def cell(x_key: str, method: str, fmt: str) -> str:
-        v = curves.get(x_key, {}).get(method, {}).get("time_to_80")
+    def cell(x_key: str, method: str, key: str, fmt: str) -> str:
+        v = curves.get(x_key, {}).get(method, {}).get(key)
         return "not reached" if v is None else fmt.format(v)
 
     lines = ["Time to 80 % average Overall (the first point at which the mean curve of Figure 3b "
-             "reaches it, within the budget; seeds finished on every task):", "",
-             "| Method | seeds | env steps | robot min | human control steps | wall-clock s |",
-             "|---|---:|---:|---:|---:|---:|"]
+             "reaches it, within the budget; seeds finished on every task). \"each evaluation\": "
+             "the curve as plotted; \"last-3 mean\": each run's success averaged over its latest "
+             "three evaluations before the seeds are averaged:", "",
+             "| Method | seeds | curve | env steps | robot min | human control steps | wall-clock s |",
+             "|---|---:|---|---:|---:|---:|---:|"]
     for m, curve in curves.get("env_steps", {}).items():
-        steps = curve["time_to_80"]
-        minutes = "not reached" if steps is None else f"{steps / 1800:.1f}"
-        cells = [METHOD_NAMES.get(m, m), str(curve["n_seeds"]), cell("env_steps", m, "{:,.0f}"), minutes,
-                 cell("human_steps", m, "{:,.0f}"), cell("train_seconds", m, "{:.0f}")]
-        lines.append("| " + " | ".join(cells) + " |")
+        for key, reading in (("time_to_80", "each evaluation"), ("time_to_80_last3", "last-3 mean")):
+            steps = curve.get(key)
+            minutes = "not reached" if steps is None else f"{steps / 1800:.1f}"
+            cells = [METHOD_NAMES.get(m, m), str(curve["n_seeds"]), reading,
+                     cell("env_steps", m, key, "{:,.0f}"), minutes,
+                     cell("human_steps", m, key, "{:,.0f}"), cell("train_seconds", m, key, "{:.0f}")]
+            lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
