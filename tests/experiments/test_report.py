@@ -313,6 +313,27 @@ def test_the_last3_curve_needs_more_than_one_lucky_evaluation():
         success_curve(run, "env_steps", window=0)
 
 
+def test_a_method_without_a_human_has_no_curve_over_human_steps(tmp_path):
+    from unisteer.experiments.aggregate import RunResult
+    from unisteer.experiments.plots import plot_success_curves
+    from unisteer.experiments.tables import time_to_80_table
+
+    def run(method, human_steps):
+        evals = [{"round": k, "env_steps": 500 * k, "train_seconds": 10.0 * k, "eval/overall": v}
+                 for k, v in enumerate((0.1, 0.85, 0.9))]
+        rounds = [{"round": k, "human/steps": human_steps} for k in (1, 2)]
+        return RunResult(tmp_path / method, {"config": {"seed": 0, "method": method}}, evals, rounds)
+
+    curves = plot_success_curves({"hg_dagger": {"t": [run("hg_dagger", 30)]}, "dsrl": {"t": [run("dsrl", 0)]}},
+                                 tmp_path / "fig.png")
+    assert set(curves["human_steps"]) == {"hg_dagger"}  # DSRL's evaluations all sit at x = 0
+    assert set(curves["env_steps"]) == {"hg_dagger", "dsrl"}
+    rows = {tuple(c.strip() for c in line.split("|")[1:4]): line
+            for line in time_to_80_table(curves).splitlines() if line.startswith("| DSRL")}
+    assert "no human" in rows[("DSRL", "1", "each evaluation")]
+    assert "not reached" not in rows[("DSRL", "1", "each evaluation")]  # it reaches 80 % at 500 steps
+
+
 def test_runs_md_lists_every_finished_run_with_its_effort_and_wall_time(fabricated, tmp_path):
     plan, out = fabricated
     first = plan.runs[0]  # a run whose final evaluation has both modes' counts

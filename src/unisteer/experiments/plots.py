@@ -7,6 +7,7 @@ method's human effort (control steps and takeovers per round, mean over its roun
 adaptation wall-clock time (``train_seconds``: wall time minus evaluation), mean over tasks and
 seeds; the band is the 95 % Wilson interval of the Overall trials in force at each point, pooled
 over tasks and seeds. The legend gives each method's human control steps and takeovers per run.
+A method without a human (DSRL) has no curve over human control steps: the panel names it.
 """
 
 from __future__ import annotations
@@ -126,8 +127,13 @@ def plot_success_curves(
             default=1.0,
         )
         grid = np.linspace(0.0, max(xmax, 1e-9), points)
+        no_human = []
         for method, per_task in by_method.items():
             if not per_task or not all(per_task.values()):
+                continue
+            runs = [r for rs in per_task.values() for r in rs]
+            if x_key == HUMAN_STEPS_X and not any(eval_x(r, x_key).any() for r in runs):
+                no_human.append(METHOD_NAMES.get(method, method))  # every point at x = 0: no curve
                 continue
             mean, std, n = average_curve(per_task, x_key, grid)
             if n == 0:
@@ -149,6 +155,9 @@ def plot_success_curves(
                 "time_to_80": time_to(grid, mean, 0.8),
                 "time_to_80_last3": time_to(grid, average_curve(per_task, x_key, grid, window=3)[0], 0.8),
             }
+        if no_human:
+            ax.text(0.98, 0.02, "no human: " + ", ".join(no_human), transform=ax.transAxes,
+                    ha="right", va="bottom", fontsize=8)
         ax.set_xlabel(label)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("average Overall success (%, 95% Wilson band)")

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from unisteer.experiments.aggregate import Stat
+from unisteer.experiments.aggregate import HUMAN_STEPS_X, Stat
 from unisteer.experiments.plots import METHOD_NAMES
 
 SPLIT_NAMES = {"id": "ID", "ood": "OOD", "overall": "Overall"}
@@ -353,12 +353,15 @@ def targets_table(targets: dict[str, Any]) -> str:
 def time_to_80_table(curves: dict[str, dict[str, dict[str, Any]]]) -> str:
     """When each method's mean success curve (Figure 3b: averaged over the tasks, over the seeds
     finished on every task) first reaches 80 %: in env steps (and robot minutes), human control
-    steps and adaptation wall-clock; "not reached" otherwise. Two readings per method: the curve
+    steps ("no human" for a method without one) and adaptation wall-clock; "not reached"
+    otherwise. Two readings per method: the curve
     of the evaluations as they are (``time_to_80``) and of each run's last-3 mean
     (``time_to_80_last3``), which one lucky 20-episode evaluation does not reach alone."""
 
     def cell(x_key: str, method: str, key: str, fmt: str) -> str:
-        v = curves.get(x_key, {}).get(method, {}).get(key)
+        if method not in curves.get(x_key, {}):
+            return "no human" if x_key == HUMAN_STEPS_X else "–"
+        v = curves[x_key][method].get(key)
         return "not reached" if v is None else fmt.format(v)
 
     lines = ["Time to 80 % average Overall (the first point at which the mean curve of Figure 3b "
@@ -373,6 +376,6 @@ def time_to_80_table(curves: dict[str, dict[str, dict[str, Any]]]) -> str:
             minutes = "not reached" if steps is None else f"{steps / 1800:.1f}"
             cells = [METHOD_NAMES.get(m, m), str(curve["n_seeds"]), reading,
                      cell("env_steps", m, key, "{:,.0f}"), minutes,
-                     cell("human_steps", m, key, "{:,.0f}"), cell("train_seconds", m, key, "{:.0f}")]
+                     cell(HUMAN_STEPS_X, m, key, "{:,.0f}"), cell("train_seconds", m, key, "{:.0f}")]
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
