@@ -324,8 +324,8 @@ def test_a_method_without_a_human_has_no_curve_over_human_steps(tmp_path):
         rounds = [{"round": k, "human/steps": human_steps} for k in (1, 2)]
         return RunResult(tmp_path / method, {"config": {"seed": 0, "method": method}}, evals, rounds)
 
-    curves = plot_success_curves({"hg_dagger": {"t": [run("hg_dagger", 30)]}, "dsrl": {"t": [run("dsrl", 0)]}},
-                                 tmp_path / "fig.png")
+    by_method = {"hg_dagger": {"t": [run("hg_dagger", 30)]}, "dsrl": {"t": [run("dsrl", 0)]}}
+    curves = plot_success_curves(by_method, tmp_path / "fig.png")
     assert set(curves["human_steps"]) == {"hg_dagger"}  # DSRL's evaluations all sit at x = 0
     assert set(curves["env_steps"]) == {"hg_dagger", "dsrl"}
     rows = {tuple(c.strip() for c in line.split("|")[1:4]): line

@@ -139,7 +139,7 @@ def plot_success_curves(
             if n == 0:
                 continue
             lo, hi = pooled_interval(per_task, x_key, grid)
-            effort = effort_per_run([r for runs in per_task.values() for r in runs])
+            effort = effort_per_run(runs)
             color = METHOD_COLORS.get(method)
             legend = f"{METHOD_NAMES.get(method, method)} (n={n}; {_effort_text(effort, 'run')})"
             ax.plot(grid, 100 * mean, color=color, label=legend)
