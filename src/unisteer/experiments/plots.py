@@ -159,8 +159,11 @@ def plot_success_curves(
             ax.text(0.98, 0.02, "no human: " + ", ".join(no_human), transform=ax.transAxes,
                     ha="right", va="bottom", fontsize=8)
         ax.set_xlabel(label)
+        if x_key == "env_steps":
+            minutes = ax.secondary_xaxis("top", functions=(lambda s: s / 1800, lambda m: m * 1800))
+            minutes.set_xlabel("robot minutes", fontsize=8)
         ax.grid(alpha=0.3)
-    axes[0].set_ylabel("average Overall success (%, 95% Wilson band)")
+    axes[0].set_ylabel("Overall success (%; 95% Wilson band)")
     axes[0].set_ylim(-2, 102)
     axes[0].legend(loc="upper left", fontsize=8)
     fig.tight_layout()
