@@ -125,6 +125,22 @@ def test_corrections_land_in_both_buffers_and_invert_back(tmp_path, base_policy,
     assert (handled <= clamped + 1e-6).all()
 
 
+def test_in_bound_rl_noise_stores_the_sft_target_in_both_buffers(tmp_path, base_policy, no_evaluation):
+    cfg = AdaptConfig(method="unisteer", total_env_steps=10_000, seed=1, rl_correction_noise="in_bound",
+                      **NO_EVAL)
+    run = _run(cfg, tmp_path / "u", base_policy, rounds=1)
+    demo = run.demo_buffer.gather(np.arange(len(run.demo_buffer)))
+    rl = run.rl_buffer.gather(np.arange(len(run.rl_buffer)))
+    inter = run.intervention_buffer.gather(np.arange(len(run.intervention_buffer)))
+    assert len(demo["z"]) > 0 and len(inter["z"]) == len(demo["z"])
+    match = [int(((rl["obs"]["state"] == s).all(1)).nonzero()[0, 0]) for s in demo["obs"]["state"]]
+    torch.testing.assert_close(rl["z"][match], demo["z"])  # the one in-bound target, not the inverse
+    torch.testing.assert_close(inter["z"], demo["z"])
+    assert rl["z"][match].abs().max() <= cfg.target_clip * cfg.noise_bound + 1e-5  # the actor can output it
+    # ... while the exact inverses of these corrections lay partly beyond it (what `exact` stores)
+    assert read_metrics(tmp_path / "u", "round")[0]["inversion/fraction_beyond_bound_mean"] > 0
+
+
 def test_dsrl_never_asks_the_human(tmp_path, base_policy, no_evaluation):
     cfg = AdaptConfig(method="dsrl", total_env_steps=10_000, seed=0, **NO_EVAL)
     run = _run(cfg, tmp_path / "d", base_policy, rounds=1)
@@ -236,6 +252,7 @@ def test_non_empty_run_dir_needs_resume(tmp_path, base_policy):
         dict(pure_human_per_round=9),
         dict(target_clip=0.0),
         dict(sft_output="mode"),
+        dict(rl_correction_noise="clamped"),
     ],
 )
 def test_bad_config_raises(bad):

@@ -20,6 +20,7 @@ METHODS = ("dsrl", "unisteer", "dagger", "hg_dagger")
 SCHEDULES = ("sft_then_rl", "rl_then_sft", "sft_only", "rl_only")
 SUPERVISIONS = ("fixed_point", "anderson", "optimize", "direct")
 TARGET_HANDLING = ("project", "clamp")
+RL_CORRECTION_NOISE = ("exact", "in_bound")
 EVAL_MODES = ("mode", "sample")
 """How a method's policy is evaluated (``RunBase.eval_agent(mode)``): ``mode`` = the noise actor's
 mean ``b * tanh(mu(s))`` (DSRL, UniSteer), ``z = 0`` (base policy, DAgger's copy); ``sample`` = a
@@ -164,14 +165,20 @@ class AdaptConfig:
     target_handling: str = "project"
     """How an inverted target beyond the bound becomes an SFT target: ``project`` searches the box
     for the noise that best reproduces the correction through the decoder
-    (:func:`unisteer.flow.project_to_bound`), ``clamp`` clips it. The RL buffer always gets the
-    exact inverted noise; the demo buffer gets the handled target, and its ``inversion_error`` is
-    the action error that remains after handling."""
+    (:func:`unisteer.flow.project_to_bound`), ``clamp`` clips it. The demo buffer gets the handled
+    target, and its ``inversion_error`` is the action error that remains after handling; the RL
+    buffer's noise is ``rl_correction_noise``'s."""
+    rl_correction_noise: str = "exact"
+    """The noise a correction's RL (and intervention) rows store, full parametrisation: ``exact``
+    (default), the exact inverse, which decodes to the executed chunk but often lies beyond the
+    actor's bound; ``in_bound``, the handled SFT target, inside the bound (what the actor can
+    output) and off the executed chunk by its ``inversion_error``: the paper's one ẑ in both
+    buffers. The tied parametrisation stores its in-bound row either way."""
     project_steps: int = 50
     """Adam steps of ``project``."""
     sft_max_error: float | None = 0.05
     """SFT leaves out corrections whose in-bound target still misses the correction by more than
-    this action MSE (normalised units; the RL buffer keeps them, with their exact noise). None
+    this action MSE (normalised units; the RL buffer keeps them, with ``rl_correction_noise``'s). None
     supervises every correction."""
     pure_human_per_round: int = 1
     """Pure human trajectories (takeover from the first chunk) at the start of each round."""
@@ -217,6 +224,7 @@ class AdaptConfig:
             "base": (self.base, ("task", "generalist", "generalist_strict")),
             "actor_obs": (self.actor_obs, ACTOR_OBS),
             "target_handling": (self.target_handling, TARGET_HANDLING),
+            "rl_correction_noise": (self.rl_correction_noise, RL_CORRECTION_NOISE),
             "sft_output": (self.sft_output, ("mean", "sample")),
             "eval_headline": (self.eval_headline, EVAL_MODES),
             "noise_param": (self.noise_param, ("full", "tied")),

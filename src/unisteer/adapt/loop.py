@@ -243,9 +243,10 @@ class Adaptation(RunBase):
     ) -> tuple[torch.Tensor, torch.Tensor, float]:
         """Noise for a correction ``chunk: (H, 7)``: ``(RL noise, SFT target, its action MSE)``.
 
-        Full parametrisation: the exact inverse goes to the RL buffer (it is the noise that
-        decodes to the executed action); the SFT target is the exact inverse brought inside the
-        actor's bound (``target_handling``). Tied: both are the best in-bound row ``(1, A)``.
+        Full parametrisation: the RL noise is the exact inverse (it decodes to the executed
+        action) or, with ``rl_correction_noise=in_bound``, the SFT target; the SFT target is the
+        exact inverse brought inside the actor's bound (``target_handling``). Tied: both are the
+        best in-bound row ``(1, A)``.
         Diagnostics are recorded in ``rs``.
         """
         cfg = self.cfg
@@ -260,9 +261,11 @@ class Adaptation(RunBase):
             project_steps=cfg.project_steps if cfg.target_handling == "project" else 0,
         )
         res, handled, handled_mse = out.inversion, out.handled, out.handled_mse
-        # The RL noise decodes to the executed action: the exact inverse; a tied row cannot be
-        # exact, so the tied parametrisation stores its best in-bound row (handled).
-        z_rl = res.noise if self.steered.noise_param == "full" else handled
+        # The RL noise: the exact inverse, which decodes to the executed action, or the in-bound
+        # target (rl_correction_noise); a tied row cannot be exact, so the tied parametrisation
+        # stores its best in-bound row (handled) either way.
+        exact = self.steered.noise_param == "full" and cfg.rl_correction_noise == "exact"
+        z_rl = res.noise if exact else handled
         rs.project_seconds.append(out.project_seconds)
         rs.inversion_seconds.append(res.seconds)
         rs.inversion_mse.append(float(res.recon_mse[0]))
