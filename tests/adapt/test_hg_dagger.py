@@ -49,6 +49,20 @@ def test_hg_dagger_takes_over_in_learner_rollouts_and_fine_tunes(tmp_path, base_
         assert hasattr(agent, "act_chunk")
 
 
+def test_an_action_space_run_directory_evaluates_its_fine_tuned_copy(tmp_path, runs_dir, base_policy_dir,
+                                                                     base_policy, no_evaluation):
+    from unisteer.adapt.agents import load_run_agent
+
+    cfg = AdaptConfig(**{**TINY, "base": "task"})  # the cached base policy, recorded by directory
+    run = HGDAgger(cfg, tmp_path / "hg", runs_dir=runs_dir, progress=False)
+    run.run(max_rounds=1)
+    run.close()
+    agent, state = load_run_agent(tmp_path / "hg", "mode")  # `unisteer eval --policy <run dir>`
+    assert state["round"] == 1
+    assert policy_fingerprint(agent.steered.policy) == policy_fingerprint(run.learner)
+    assert policy_fingerprint(agent.steered.policy) != policy_fingerprint(base_policy)
+
+
 def test_a_killed_hg_dagger_run_keeps_its_takeovers_and_resumes(tmp_path, base_policy, no_evaluation):
     cfg = AdaptConfig(**{**TINY, "dagger_steps_per_round": 20})
     run = HGDAgger(cfg, tmp_path / "k", policy=base_policy, progress=False)

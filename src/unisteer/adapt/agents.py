@@ -23,10 +23,11 @@ from unisteer.policies import FlowMatchingPolicy
 
 
 def load_run_agent(run_dir: Path, mode: str = "mode") -> tuple[SteeredAgent, dict[str, Any]]:
-    """The adapted noise actor of a run directory in evaluation ``mode``, and its checkpoint's
-    counters."""
+    """What a run directory's last checkpoint evaluates, in evaluation ``mode``, and the
+    checkpoint's counters: the adapted noise actor (DSRL, UniSteer) or the fine-tuned copy of the
+    flow policy (DAgger, HG-DAgger), as the run's own evaluations drive them."""
     from unisteer.adapt.config import AdaptConfig
-    from unisteer.adapt.evaluation import actor_agent
+    from unisteer.adapt.evaluation import actor_agent, flow_agent
     from unisteer.adapt.learner import build_noise_agent, steered_policy
     from unisteer.rl import SACConfig
 
@@ -38,6 +39,11 @@ def load_run_agent(run_dir: Path, mode: str = "mode") -> tuple[SteeredAgent, dic
         raise ValueError(f"{run_dir}: its base policy {policy_dir} is missing")
     cfg = AdaptConfig.from_dict(ck["config"])
     steered = steered_policy(cfg, FlowMatchingPolicy.load(policy_dir))
+    if "learner" in ck:  # an action-space run: its checkpoint holds the fine-tuned policy's weights
+        steered.policy.load_state_dict(ck["learner"])
+        return flow_agent(steered, mode), ck["state"]
+    if "agent" not in ck:
+        raise ValueError(f"{run_dir}: its checkpoint holds neither a noise actor nor a fine-tuned policy")
     agent = build_noise_agent(cfg, steered, sac=SACConfig.from_dict(ck["agent"]["config"]))
     agent.load_state_dict(ck["agent"])
     return actor_agent(steered, agent, mode, lambda obs: {k: v[None] for k, v in obs.items()}), ck["state"]
