@@ -296,7 +296,7 @@ def test_curves_over_human_steps_and_the_time_to_80():
 def test_the_last3_curve_needs_more_than_one_lucky_evaluation():
     from pathlib import Path
 
-    from unisteer.experiments.aggregate import RunResult, average_curve, success_curve, time_to
+    from unisteer.experiments.aggregate import RunResult, average_curve, success_curve, time_to, time_to_level
 
     overall = [0.1, 0.9, 0.5, 0.8, 0.9, 1.0]
     evals = [{"round": k, "env_steps": 100 * k, "eval/overall": v} for k, v in enumerate(overall)]
@@ -309,6 +309,14 @@ def test_the_last3_curve_needs_more_than_one_lucky_evaluation():
     smooth = average_curve({"t": [run]}, "env_steps", grid, window=3)[0]
     assert time_to(grid, raw, 0.8) == 100.0  # the lucky second evaluation
     assert time_to(grid, smooth, 0.8) == 500.0  # three good ones in a row
+    # read at the evaluations themselves, not rounded up to a grid point
+    evals[1]["env_steps"], evals[5]["env_steps"] = 130, 530
+    assert time_to_level({"t": [run]}, "env_steps", 0.8) == 130.0
+    assert time_to_level({"t": [run]}, "env_steps", 0.8, window=3) == 530.0
+    assert time_to_level({"t": [run]}, "env_steps", 0.95, window=3) is None  # its best last-3 mean: 0.9
+    flat = [dict(e, **{"eval/overall": 0.5}) for e in evals]
+    second = RunResult(Path("r1"), {"config": {"seed": 1}}, flat, [])
+    assert time_to_level({"t": [run, second]}, "env_steps", 0.8) is None  # the mean over seeds: 0.75 at best
     with pytest.raises(ValueError, match="window"):
         success_curve(run, "env_steps", window=0)
 

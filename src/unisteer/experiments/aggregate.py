@@ -429,6 +429,19 @@ def time_to(grid: np.ndarray, mean: np.ndarray, level: float) -> float | None:
     return float(grid[hit[0]]) if len(hit) else None
 
 
+def time_to_level(
+    per_task: dict[str, Sequence[RunResult]], x_key: str, level: float, *, window: int = 1
+) -> float | None:
+    """The first x at which :func:`average_curve` reaches ``level``, exactly: that curve is a step
+    function that changes only at the runs' evaluations, so it is read at each of them (not on a
+    plotting grid, whose spacing would round the answer up). None if it never does."""
+    runs = [r for rs in per_task.values() for r in rs if r.evals]
+    if not runs:
+        return None
+    xs = np.unique(np.concatenate([eval_x(r, x_key) for r in runs]))
+    return time_to(xs, average_curve(per_task, x_key, xs, window=window)[0], level)
+
+
 # ---------------------------------------------------------------------- learning diagnostics
 DIAGNOSTIC_KEYS: tuple[str, ...] = (
     "alpha",

@@ -31,7 +31,7 @@ from unisteer.experiments.aggregate import (  # noqa: E402
     eval_x,
     human_effort,
     pooled_interval,
-    time_to,
+    time_to_level,
 )
 
 METHOD_NAMES = {
@@ -152,8 +152,8 @@ def plot_success_curves(
                 "hi": hi.tolist(),
                 "n_seeds": n,
                 "human_per_run": effort,
-                "time_to_80": time_to(grid, mean, 0.8),
-                "time_to_80_last3": time_to(grid, average_curve(per_task, x_key, grid, window=3)[0], 0.8),
+                "time_to_80": time_to_level(per_task, x_key, 0.8),
+                "time_to_80_last3": time_to_level(per_task, x_key, 0.8, window=3),
             }
         if no_human:
             ax.text(0.98, 0.02, "no human: " + ", ".join(no_human), transform=ax.transAxes,
