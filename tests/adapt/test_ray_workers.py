@@ -42,7 +42,8 @@ def test_two_workers_feed_one_learner_and_a_hung_worker_is_replaced(local_ray, b
         on_disk.append(len(read_journal(journal)[1]))
 
     # worker 1 hangs in its second call: the learner must notice within the deadline and replace it
-    options = RayOptions(num_workers=2, chunks_per_call=3, publish_every=2, deadline_s=2.0, pace_hz=60.0,
+    # (6 s: a healthy call takes under 1 s on a free core, and a loaded CI host must not miss it)
+    options = RayOptions(num_workers=2, chunks_per_call=3, publish_every=2, deadline_s=6.0, pace_hz=60.0,
                          fault={"slot": 1, "call": 2, "kind": "hang"})
     run = RayAdaptation(AdaptConfig(**TINY), tmp_path / "run", runs_dir=base_policy_dir.parent.parent,
                         progress=False, options=options, on_ack=on_ack)
@@ -61,7 +62,7 @@ def test_two_workers_feed_one_learner_and_a_hung_worker_is_replaced(local_ray, b
     finally:
         run.close()
     assert {(0, 0), (1, 0), (1, 1)} <= batches_from  # both slots fed it; slot 1's replacement too
-    assert run.replaced == 1 and run.lost[0]["slot"] == 1 and "within 2 s" in run.lost[0]["why"]
+    assert run.replaced == 1 and run.lost[0]["slot"] == 1 and "within 6 s" in run.lost[0]["why"]
     # every correction that reached the learner: journaled, then acknowledged, in order
     n = run.acked
     assert n > 0 and acks == list(range(n)) and on_disk == [i + 1 for i in range(n)]
