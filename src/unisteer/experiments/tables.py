@@ -367,7 +367,8 @@ def time_to_80_table(curves: dict[str, dict[str, dict[str, Any]]]) -> str:
     lines = ["Time to 80 % average Overall (the first point at which the mean curve of Figure 3b "
              "reaches it, within the budget; seeds finished on every task). \"each evaluation\": "
              "the curve as plotted; \"last-3 mean\": each run's success averaged over its latest "
-             "three evaluations before the seeds are averaged:", "",
+             "three evaluations before the seeds are averaged. Each axis averages the seeds at equal "
+             "x, so a level reached on one axis can be missed on another:", "",
              "| Method | seeds | curve | env steps | robot min | human control steps | wall-clock s |",
              "|---|---:|---|---:|---:|---:|---:|"]
     for m, curve in curves.get("env_steps", {}).items():
