@@ -33,6 +33,13 @@ from unisteer.experiments.aggregate import (  # noqa: E402
     pooled_interval,
     time_to_level,
 )
+from unisteer.experiments.config import STEPS_PER_ROBOT_MINUTE  # noqa: E402
+
+TIME_TO_80_READINGS: dict[str, tuple[int, str]] = {
+    "time_to_80": (1, "each evaluation"),
+    "time_to_80_last3": (3, "last-3 mean"),
+}
+"""Each curve's times to 80 %: ``key -> (window of success_curve, the table's name for it)``."""
 
 METHOD_NAMES = {
     "unisteer": "UniSteer",
@@ -101,6 +108,14 @@ def _effort_text(e: dict[str, float | None], unit: str) -> str:
     return f"human {e['human_steps']:.0f} steps, {e['interventions']:.1f} takeovers / {unit}"
 
 
+def _robot_minutes(steps: np.ndarray) -> np.ndarray:
+    return steps / STEPS_PER_ROBOT_MINUTE
+
+
+def _env_steps(minutes: np.ndarray) -> np.ndarray:
+    return minutes * STEPS_PER_ROBOT_MINUTE
+
+
 def plot_success_curves(
     by_method: dict[str, dict[str, Sequence[RunResult]]], path: Path, *, points: int = 200
 ) -> dict[str, dict[str, dict[str, list[float]]]]:
@@ -152,15 +167,15 @@ def plot_success_curves(
                 "hi": hi.tolist(),
                 "n_seeds": n,
                 "human_per_run": effort,
-                "time_to_80": time_to_level(per_task, x_key, 0.8),
-                "time_to_80_last3": time_to_level(per_task, x_key, 0.8, window=3),
+                **{key: time_to_level(per_task, x_key, 0.8, window=window)
+                   for key, (window, _) in TIME_TO_80_READINGS.items()},
             }
         if no_human:
             ax.text(0.98, 0.02, "no human: " + ", ".join(no_human), transform=ax.transAxes,
                     ha="right", va="bottom", fontsize=8)
         ax.set_xlabel(label)
         if x_key == "env_steps":
-            minutes = ax.secondary_xaxis("top", functions=(lambda s: s / 1800, lambda m: m * 1800))
+            minutes = ax.secondary_xaxis("top", functions=(_robot_minutes, _env_steps))
             minutes.set_xlabel("robot minutes", fontsize=8)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("Overall success (%; 95% Wilson band)")

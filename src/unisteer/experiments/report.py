@@ -52,7 +52,12 @@ from unisteer.experiments.inversion_table import (
     inversion_table,
 )
 from unisteer.experiments.plan import Cell, Plan
-from unisteer.experiments.plots import effort_per_round, plot_composition, plot_success_curves
+from unisteer.experiments.plots import (
+    TIME_TO_80_READINGS,
+    effort_per_round,
+    plot_composition,
+    plot_success_curves,
+)
 from unisteer.experiments.reference import zero_noise_reference
 from unisteer.experiments.runner import RUNNER_LOG, portable
 
@@ -385,7 +390,7 @@ def _report_table1(t1: dict[str, Any], n: int, results: Path, files: dict[int, s
     )
     fig_b = plot_success_curves(t1["runs"], results / "figure3b_success.png")
     files[1] += "\n\n" + tb.time_to_80_table(fig_b)
-    for key in ("time_to_80", "time_to_80_last3"):
+    for key in TIME_TO_80_READINGS:
         extra[key] = {m: {x: fig_b[x][m][key] for x in fig_b if m in fig_b[x]} for m in t1["methods"]}
     human = {m: effort_per_round([r for rs in t1["runs"][m].values() for r in rs]) for m in t1["methods"]}
     (results / "figure3.json").write_text(json.dumps({"composition": fig_a, "success": fig_b,

@@ -14,7 +14,8 @@ from __future__ import annotations
 from typing import Any
 
 from unisteer.experiments.aggregate import HUMAN_STEPS_X, Stat
-from unisteer.experiments.plots import METHOD_NAMES
+from unisteer.experiments.config import STEPS_PER_ROBOT_MINUTE
+from unisteer.experiments.plots import METHOD_NAMES, TIME_TO_80_READINGS
 
 SPLIT_NAMES = {"id": "ID", "ood": "OOD", "overall": "Overall"}
 
@@ -354,8 +355,8 @@ def time_to_80_table(curves: dict[str, dict[str, dict[str, Any]]]) -> str:
     """When each method's mean success curve (Figure 3b: averaged over the tasks, over the seeds
     finished on every task) first reaches 80 %: in env steps (and robot minutes), human control
     steps ("no human" for a method without one) and adaptation wall-clock; "not reached"
-    otherwise. Two readings per method: the curve
-    of the evaluations as they are (``time_to_80``) and of each run's last-3 mean
+    otherwise. Two readings per method (:data:`~unisteer.experiments.plots.TIME_TO_80_READINGS`):
+    the curve of the evaluations as they are (``time_to_80``) and of each run's last-3 mean
     (``time_to_80_last3``), which one lucky 20-episode evaluation does not reach alone."""
 
     def cell(x_key: str, method: str, key: str, fmt: str) -> str:
@@ -372,9 +373,9 @@ def time_to_80_table(curves: dict[str, dict[str, dict[str, Any]]]) -> str:
              "| Method | seeds | curve | env steps | robot min | human control steps | wall-clock s |",
              "|---|---:|---|---:|---:|---:|---:|"]
     for m, curve in curves.get("env_steps", {}).items():
-        for key, reading in (("time_to_80", "each evaluation"), ("time_to_80_last3", "last-3 mean")):
+        for key, (_, reading) in TIME_TO_80_READINGS.items():
             steps = curve.get(key)
-            minutes = "not reached" if steps is None else f"{steps / 1800:.1f}"
+            minutes = "not reached" if steps is None else f"{steps / STEPS_PER_ROBOT_MINUTE:.1f}"
             cells = [METHOD_NAMES.get(m, m), str(curve["n_seeds"]), reading,
                      cell("env_steps", m, key, "{:,.0f}"), minutes,
                      cell(HUMAN_STEPS_X, m, key, "{:,.0f}"), cell("train_seconds", m, key, "{:.0f}")]
