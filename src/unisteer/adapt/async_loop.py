@@ -111,7 +111,7 @@ class AsyncAdaptation(Adaptation):
             publish_every=self.options.publish_every, deadline_s=self.options.deadline_s,
         )
         self.pacer = control_pacer(self.options.pace_hz) if self.options.pace_hz is not None else None
-        self.submitted = self.acked = 0  # corrections handed to the learner / journaled
+        self.submitted = 0  # corrections handed to the learner (``acked``: journaled)
         self.rl_rows_submitted = self.chunks_credited = 0
         self._restored_pending: list[str] = []
         self._loads = self._round_period0 = 0
@@ -132,21 +132,14 @@ class AsyncAdaptation(Adaptation):
         self.board.publish({"encoder": self.agent.encoder, "actor": self.agent.actor},
                            num_updates=self.learner.steps_done)
 
-    def _correction_job(self, seq: int, chunk: np.ndarray, cond: torch.Tensor, rows: dict[str, Any],
+    def _correction_job(self, chunk: np.ndarray, cond: torch.Tensor, row: dict[str, Any],
                         rs: RoundStats, stored: list[Any] | None) -> Callable[[], None]:
+        """The learner's job for one correction: its noise, :meth:`_write_correction` (journaled,
+        then acknowledged), and its stored row's noise for the episode's value fit."""
         def job() -> None:
-            obs, reward, next_obs, flags = rows["obs"], rows["reward"], rows["next_obs"], rows["flags"]
-            z_rl, target, err = self._correction_noise(chunk, cond, rs, obs)
-            self.demo_buffer.add(obs, target, reward, next_obs, **flags, action_h=chunk.astype(np.float32),
-                                 inversion_error=err)  # the journal append (flushed)
-            self.acked = seq + 1
-            if self.on_ack is not None:
-                self.on_ack(seq)
-            if z_rl is not None:
-                self.rl_buffer.add(obs, z_rl, reward, next_obs, **flags)
-                self.intervention_buffer.add(obs, z_rl, reward, next_obs, **flags)
-                if stored is not None:
-                    stored[1] = z_rl
+            z_rl = self._write_correction(self._correction_noise(chunk, cond, rs, row["obs"]), chunk, row)
+            if stored is not None:
+                stored[1] = z_rl
         return job
 
     # ------------------------------------------------------------------ the actor's side
@@ -155,10 +148,9 @@ class AsyncAdaptation(Adaptation):
         self.chunks_credited += 1
 
     def _burst(self, bar: tqdm) -> None:  # noqa: ARG002 -- the learner runs it in the background
-        self.burst_done = True
-        if self.cfg.burst_updates == 0 or self.rl_rows_submitted == 0 or self.cfg.schedule == "sft_only":
-            return
-        self.learner.credit(["rl"] * self.cfg.burst_updates)
+        steps = self._burst_steps()
+        if steps:
+            self.learner.credit(steps)
 
     # The hooks of Adaptation's episode loop (it is this loop's too).
     def _begin_episode(self) -> None:
@@ -195,7 +187,7 @@ class AsyncAdaptation(Adaptation):
             stored_row = [row["obs"], None, row["reward"]]
             stored.append(stored_row)
             self.rl_rows_submitted += 1
-        self.learner.submit(self._correction_job(self.submitted, chunk, cond, row, rs, stored_row))
+        self.learner.submit(self._correction_job(chunk, cond, row, rs, stored_row))
         self.submitted += 1
 
     def _store_policy_chunk(self, row: dict[str, Any], z: torch.Tensor, stored: list[list[Any]]) -> None:

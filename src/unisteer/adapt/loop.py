@@ -19,7 +19,7 @@ checkpoint from which ``resume`` continues.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -27,22 +27,16 @@ import torch
 from tqdm.auto import tqdm
 
 from unisteer.adapt.accounting import RoundStats
+from unisteer.adapt.diagnostics import target_at_clip, target_conflict, value_fit, value_gaps
 from unisteer.adapt.learner import actor_obs_spec, build_noise_agent
 from unisteer.adapt.run import RunBase
 from unisteer.adapt.rundir import ReplayCheck
-from unisteer.adapt.steered import SteeredAgent, SteeredPolicy
-from unisteer.adapt.stepper import ChunkStepper
+from unisteer.adapt.steered import SteeredAgent
+from unisteer.adapt.stepper import ChunkStepper, Transition, chunk_noise
 from unisteer.adapt.supervision import direct_update, sft_update
 from unisteer.envs import execute_chunk
-from unisteer.rl import DemoBuffer, ReplayBuffer, reduce_ensemble, sample_mixed
+from unisteer.rl import DemoBuffer, ReplayBuffer, sample_mixed
 from unisteer.rl.journal import JournalError, rewind_journal, scan_journal
-
-
-def target_at_clip(z: torch.Tensor, lim: float) -> torch.Tensor:
-    """``(B,)`` fraction of each target ``z: (B, R, A)``'s entries at the clip, ``|z| >= 0.99 * lim``
-    (``lim = target_clip * b``): entries the tanh actor can reach only with a saturated ``u``."""
-    return (z.abs() >= 0.99 * lim).flatten(1).float().mean(1)
-
 
 NO_INVERSION = -1.0
 """``inversion_error`` of a demo row under direct action supervision (no noise target exists)."""
@@ -69,20 +63,13 @@ def chunk_update_steps(schedule: str, *, rl_updates: int, sft_updates: int) -> l
     return [step for i in range(max(counts.values(), default=0)) for step in order if i < counts[step]]
 
 
-def decide_chunk(steered: SteeredPolicy, human: Any, env: Any, obs: dict[str, np.ndarray],
-                 z: torch.Tensor, cond: torch.Tensor) -> tuple[np.ndarray, bool]:
-    """The chunk to execute at a boundary and whether it is the human's: the proposal
-    ``G(s, z): (H, 7)`` (environment units, decoded once from ``z: (1, *actor_noise_shape)`` and
-    ``cond: (1, C)``), shown to ``human`` (None: no human), who may replace it with a correction."""
-    proposed = steered.decode(z, cond)[0]
-    decision = human.intervene(env, obs, proposed) if human else None
-    corrected = decision is not None and decision.chunk is not None
-    return (decision.chunk if corrected else proposed), corrected
-
-
 class Adaptation(RunBase):
     """DSRL (``method="dsrl"``) or UniSteer (``method="unisteer"``); see :class:`RunBase` for the
     arguments. The run directory also holds ``demo_buffer.journal``, the append-only demo buffer."""
+
+    on_ack: Callable[[int], None] | None = None
+    """Called with each correction's sequence number once it is journaled (the asynchronous and
+    Ray loops take it as an argument)."""
 
     def _build(self, *, resume: bool) -> None:
         cfg = self.cfg
@@ -108,6 +95,7 @@ class Adaptation(RunBase):
         self.noise_gen = torch.Generator().manual_seed(cfg.seed)
         self.burst_done = False
         self.update_seconds = 0.0
+        self.acked = 0  # corrections journaled (on_ack told)
 
     def _warmup_targets(self, spec: dict[str, Any], shape: tuple[int, int]) -> DemoBuffer:
         """The base's warm-up demonstrations as SFT rows (``sft_demo_fraction``): one row every
@@ -231,64 +219,19 @@ class Adaptation(RunBase):
         }
 
     def _target_diagnostics(self) -> dict[str, float]:
-        """Whether the SFT targets so far conflict: near-identical states with far-apart targets.
-
-        Over the demo buffer's rows (every correction so far; none under ``direct``): each row's
-        nearest other row by normalised state, and the closest quarter of those pairs.
-        ``inversion/target_dist_near`` and ``inversion/action_dist_near`` are their targets' and
-        corrections' RMS distance per entry (noise units; normalised action units), and
-        ``inversion/target_dist_far`` the targets' distance between rows half the buffer apart (a
-        deterministic stand-in for random pairs). ``target_dist_near`` close to ``target_dist_far``
-        while ``action_dist_near`` is small: the targets are noise the actor cannot learn from the
-        state (docs/adaptation.md "Regularised targets")."""
-        n = len(self.demo_buffer)
-        if n < 8 or self.cfg.supervision == "direct":
+        """:func:`~unisteer.adapt.diagnostics.target_conflict` over every correction so far (none
+        under ``direct``: no noise target)."""
+        if self.cfg.supervision == "direct":
             return {}
-        rows = self.demo_buffer.gather(np.arange(n))
-        state = rows["obs"]["state"].double()
-        z = rows["z"].double().flatten(1)
-        a = self.steered.normalize_chunk(rows["action_h"].numpy()).double().flatten(1)
-        dist = torch.cdist(state, state)
-        dist.fill_diagonal_(float("inf"))
-        nearest = dist.argmin(1)
-        closest = dist.min(1).values.argsort()[: max(1, n // 4)]
-        i, j = closest, nearest[closest]
-        far = (torch.arange(n) + n // 2) % n
+        return target_conflict(self.demo_buffer, self.steered.normalize_chunk)
 
-        def rms(x: torch.Tensor, y: torch.Tensor) -> float:
-            return float((x - y).pow(2).mean(1).sqrt().mean())
-
-        return {
-            "inversion/target_dist_near": rms(z[i], z[j]),
-            "inversion/action_dist_near": rms(a[i], a[j]),
-            "inversion/target_dist_far": rms(z, z[far]),
-        }
-
-    def _value_diagnostics(self, rows: int = 256) -> dict[str, float]:
-        """How the critic rates the actor's mean against the noise stored in the buffers, on up to
-        ``rows`` evenly spaced rows (no RNG is drawn, no weight changes):
-
-        * ``diag/q_actor_mean`` - ``diag/q_stored``: reduced ``Q(s, b tanh(mu(s)))`` and
-          ``Q(s, z)`` over RL-buffer rows; ``diag/q_actor_minus_stored`` their mean difference
-          (negative: the critic prefers what was executed to what the actor would now choose);
-        * ``diag/q_actor_minus_target``: the same at the correction states, against their SFT
-          targets (negative: the critic rates the human's noise above the actor's)."""
-        out: dict[str, float] = {}
-        for name, buf in (("stored", self.rl_buffer), ("target", self.demo_buffer)):
-            if len(buf) == 0 or (name == "target" and self.cfg.supervision == "direct"):
-                continue  # direct supervision stores no noise target
-            idx = np.unique(np.linspace(0, len(buf) - 1, min(rows, len(buf))).round().astype(np.int64))
-            batch = buf.gather(idx)
-            with torch.no_grad():
-                feats = self.agent.encoder(batch["obs"])
-                reduce = self.agent.cfg.critic_reduction
-                q_mean = reduce_ensemble(self.agent.critic(feats, self.agent.actor.mean(feats)), reduce)
-                q_buf = reduce_ensemble(self.agent.critic(feats, batch["z"].float()), reduce)
-            if name == "stored":
-                out["diag/q_actor_mean"] = float(q_mean.mean())
-                out["diag/q_stored"] = float(q_buf.mean())
-            out[f"diag/q_actor_minus_{name}"] = float((q_mean - q_buf).mean())
-        return out
+    def _value_diagnostics(self) -> dict[str, float]:
+        """:func:`~unisteer.adapt.diagnostics.value_gaps` on the RL buffer and the demo buffer's
+        targets (none under ``direct``)."""
+        buffers = {"stored": self.rl_buffer}
+        if self.cfg.supervision != "direct":
+            buffers["target"] = self.demo_buffer
+        return value_gaps(self.agent, buffers)
 
     def _chunk_steps(self) -> list[str]:
         """The update steps after one chunk (:func:`chunk_update_steps`); without a human (DSRL)
@@ -306,13 +249,21 @@ class Adaptation(RunBase):
         for step in self._chunk_steps():
             steps[step]()
 
-    def _burst(self, bar: tqdm) -> None:
-        """``burst_updates`` SAC updates once the warm-up episodes are in (dsrl_pi0's 5 000)."""
+    def _burst_steps(self) -> list[str]:
+        """The burst, once the warm-up episodes are in: ``burst_updates`` SAC updates (dsrl_pi0's
+        5 000); none under ``sft_only`` or without an RL row. Marks it done."""
         self.burst_done = True
-        if self.cfg.burst_updates == 0 or len(self.rl_buffer) == 0 or self.cfg.schedule == "sft_only":
+        if self.cfg.burst_updates == 0 or not self._has_rl_rows() or self.cfg.schedule == "sft_only":
+            return []
+        return ["rl"] * self.cfg.burst_updates
+
+    def _burst(self, bar: tqdm) -> None:
+        """Run :meth:`_burst_steps` now."""
+        steps = self._burst_steps()
+        if not steps:
             return
-        bar.set_postfix_str(f"burst of {self.cfg.burst_updates} updates")
-        for _ in range(self.cfg.burst_updates):
+        bar.set_postfix_str(f"burst of {len(steps)} updates")
+        for _ in steps:
             self._rl_step()
         bar.set_postfix_str("")
 
@@ -323,30 +274,9 @@ class Adaptation(RunBase):
         return float(reward)
 
     def _log_value_fit(self, rows: Sequence[Sequence[Any]], *, terminated: bool) -> None:
-        """Q against the Monte-Carlo return over one episode's stored transitions.
-
-        ``rows``: ``(actor_obs, z, reward)`` per chunk. The discounted return is cut at the episode
-        end (exact for a success or failure ending, a lower estimate under a time limit, where Q
-        bootstraps); ``diag/q_episode`` is the reduced critic at the stored ``(s, z)``.
-        """
-        if not rows:
-            return
-        gamma = self.agent.cfg.gamma
-        returns, g = [], 0.0
-        for _, _, r in reversed(rows):
-            g = r + gamma * g
-            returns.append(g)
-        returns.reverse()
-        with torch.no_grad():
-            obs = {k: torch.as_tensor(np.stack([o[k] for o, _, _ in rows])) for k in rows[0][0]}
-            z = torch.stack([zz for _, zz, _ in rows]).float()
-            q_all = self.agent.critic(self.agent.encoder(obs), z)
-            q = reduce_ensemble(q_all, self.agent.cfg.critic_reduction)
-        self.accumulate({
-            "diag/q_episode": float(q.mean()),
-            "diag/mc_return": float(np.mean(returns)),
-            "diag/mc_return_terminal": float(terminated),
-        })
+        """:func:`~unisteer.adapt.diagnostics.value_fit` over one episode's ``(actor_obs, z,
+        reward)`` rows, into the round's means."""
+        self.accumulate(value_fit(self.agent, rows, terminated=terminated))
 
     # ------------------------------------------------------------------ acting
     def _actor_batch(self, actor_obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -441,19 +371,35 @@ class Adaptation(RunBase):
         here :meth:`_correction_noise`, now (the asynchronous loop leaves it to its learner)."""
         return self._correction_noise(chunk, cond, rs, actor_obs)
 
-    def _store_correction(self, prepared: Any, chunk: np.ndarray, cond: torch.Tensor,  # noqa: ARG002
+    def _store_correction(self, prepared: Any, chunk: np.ndarray, cond: torch.Tensor,
                           row: dict[str, Any], rs: RoundStats, stored: list[list[Any]]) -> None:
-        """Store an executed correction: ``row`` holds ``obs``, ``reward``, ``next_obs`` (actor
-        observations) and ``flags`` (terminated / truncated); the RL rows (unless ``direct``) and
-        the demo buffer's row; ``stored`` gets ``[obs, noise, reward]`` for the episode's value fit."""
-        z_rl, target, err = prepared
-        obs, reward, next_obs, flags = row["obs"], row["reward"], row["next_obs"], row["flags"]
+        """Store an executed correction ``chunk: (H, 7)``: ``row`` holds ``obs``, ``reward``,
+        ``next_obs`` (actor observations) and ``flags`` (terminated / truncated); its noise is
+        ``prepared`` (:meth:`_correction_noise` before it ran) or made now (the Ray learner's
+        corrections arrive after they ran); ``stored`` gets ``[obs, noise, reward]`` for the
+        episode's value fit."""
+        noise = prepared if prepared is not None else self._correction_noise(chunk, cond, rs, row["obs"])
+        z_rl = self._write_correction(noise, chunk, row)
         if z_rl is not None:
-            self.rl_buffer.add(obs, z_rl, reward, next_obs, **flags)
-            stored.append([obs, z_rl, reward])
-            self.intervention_buffer.add(obs, z_rl, reward, next_obs, **flags)
+            stored.append([row["obs"], z_rl, row["reward"]])
+
+    def _write_correction(self, noise: tuple[torch.Tensor | None, torch.Tensor, float], chunk: np.ndarray,
+                          row: dict[str, Any]) -> torch.Tensor | None:
+        """The one place a correction enters the buffers (every scheduler's, the learner thread's
+        included): the demo buffer's row (the journal append, flushed; then ``on_ack(seq)``),
+        then, unless ``direct`` (``noise[0]`` None), the RL and intervention rows. ``noise``:
+        :meth:`_correction_noise`'s ``(RL noise, SFT target, error)``. Returns the RL noise."""
+        z_rl, target, err = noise
+        obs, reward, next_obs, flags = row["obs"], row["reward"], row["next_obs"], row["flags"]
         self.demo_buffer.add(obs, target, reward, next_obs, **flags, action_h=chunk.astype(np.float32),
                              inversion_error=err)
+        self.acked += 1
+        if self.on_ack is not None:
+            self.on_ack(self.acked - 1)
+        if z_rl is not None:
+            self.rl_buffer.add(obs, z_rl, reward, next_obs, **flags)
+            self.intervention_buffer.add(obs, z_rl, reward, next_obs, **flags)
+        return z_rl
 
     def _store_policy_chunk(self, row: dict[str, Any], z: torch.Tensor, stored: list[list[Any]]) -> None:
         """Store a chunk the policy chose with noise ``z: actor_noise_shape`` (``row`` as in
@@ -469,17 +415,46 @@ class Adaptation(RunBase):
         """After a post-warm-up episode: :meth:`_log_value_fit` over its stored rows."""
         self._log_value_fit(stored, terminated=terminated)
 
-    def _episode(self, rs: RoundStats, *, pure: bool, bar: tqdm) -> None:
-        """One episode of Algorithm 1: per chunk, the noise (``N(0, I)`` during the warm-up, then the
-        actor's sample), one :class:`~unisteer.adapt.stepper.ChunkStepper` step (decode, the human,
-        execute), the record stored (a correction's inverted noise or the policy's own) and the
-        chunk's update steps; after the episode the value fit and, once, the burst."""
+    def _ingest_chunk(self, t: Transition, rs: RoundStats, bar: tqdm, stored: list[list[Any]]) -> None:
+        """The learner's side of one chunk, for every scheduler (this loop, the learner thread's,
+        the Ray learner's): the transition into the buffers (:meth:`_store_correction` or
+        :meth:`_store_policy_chunk`, ``stored`` as there), the counters, and, once the warm-up
+        episodes are in, the chunk's update steps (:meth:`_update`: run now, credited to the
+        learner thread, or queued)."""
         cfg, st = self.cfg, self.state
+        row = {"obs": t.actor_obs, "reward": self._chunk_reward(t.reward, t.terminated),
+               "next_obs": t.next_actor_obs, "flags": t.flags}
+        if t.corrected:
+            self._store_correction(t.prepared, np.array(t.action_h), t.cond, row, rs, stored)
+            rs.interventions += int(t.new_intervention)
+            rs.human_steps += t.steps
+        else:
+            self._store_policy_chunk(row, t.z, stored)
+        st.env_steps += t.steps
+        st.chunks += 1
+        rs.env_steps += t.steps
+        bar.update(t.steps)
+        if st.episodes >= cfg.warmup_episodes and self._has_rl_rows():
+            self._update()
+
+    def _episode_over(self, rs: RoundStats, bar: tqdm, *, success: bool, human_chunks: int,
+                      policy_chunks: int, pure: bool) -> None:
+        """Count a finished episode (every scheduler); the burst once the warm-up episodes are in."""
+        self.state.episodes += 1
+        if self.state.episodes >= self.cfg.warmup_episodes and not self.burst_done:
+            self._burst(bar)
+        rs.end_episode(success=success, human_chunks=human_chunks, policy_chunks=policy_chunks, pure=pure)
+
+    def _episode(self, rs: RoundStats, *, pure: bool, bar: tqdm) -> None:
+        """One episode of Algorithm 1: per chunk, the noise (:func:`chunk_noise`: ``N(0, I)`` during
+        the warm-up, then the actor's sample), one :class:`~unisteer.adapt.stepper.ChunkStepper`
+        step (decode, the human, execute; a correction's noise prepared before it runs) and its
+        :meth:`_ingest_chunk`; after the episode the value fit and :meth:`_episode_over`."""
         obs = self.start_episode(pure=pure)
         stepper = ChunkStepper(self.steered, self.human, self.env, self._execute_step)
-        stepper.begin(obs, episode=st.episodes, pure=pure)
+        stepper.begin(obs, episode=self.state.episodes, pure=pure)
         self._begin_episode()
-        warm = st.episodes < cfg.warmup_episodes
+        warm = self.state.episodes < self.cfg.warmup_episodes
         stored: list[list[Any]] = []  # [actor_obs, noise, reward] per chunk with a noise
 
         def prepare(chunk: np.ndarray, cond: torch.Tensor, actor_obs: dict[str, np.ndarray]) -> Any:
@@ -487,33 +462,15 @@ class Adaptation(RunBase):
 
         while True:
             self._chunk_boundary()
-            if warm:  # the base policy's N(0, I), in the actor's parametrisation
-                z = torch.randn((1, *self.steered.actor_noise_shape), generator=self.noise_gen)
-            else:
-                z = self._act(self._actor_batch(stepper.actor_obs))
+            z = chunk_noise(self.steered, stepper.actor_obs, warm=warm, generator=self.noise_gen,
+                            act=self._act)
             rec = stepper.step(z, prepare=prepare)
-            row = {"obs": rec.actor_obs, "reward": self._chunk_reward(rec.reward, rec.terminated),
-                   "next_obs": rec.next_actor_obs, "flags": rec.flags}
-            if rec.corrected:
-                self._store_correction(rec.prepared, rec.action_h, rec.cond, row, rs, stored)
-                rs.interventions += int(rec.new_intervention)
-                rs.human_steps += rec.steps
-            else:
-                self._store_policy_chunk(row, rec.z, stored)
-            st.env_steps += rec.steps
-            st.chunks += 1
-            rs.env_steps += rec.steps
-            bar.update(rec.steps)
-            if not warm and self._has_rl_rows():
-                self._update()
+            self._ingest_chunk(rec.transition(), rs, bar, stored)
             if rec.done:
                 break
-        st.episodes += 1
         if not warm:
             self._fit_value(stored, terminated=rec.terminated)
-        if st.episodes >= cfg.warmup_episodes and not self.burst_done:
-            self._burst(bar)
-        rs.end_episode(success=rec.terminated, **stepper.end_counts())
+        self._episode_over(rs, bar, success=rec.terminated, **stepper.end_counts())
 
     def _execute_step(self, actions: np.ndarray, takeover: bool) -> Any:
         return self._execute(actions, takeover=takeover)

@@ -55,7 +55,7 @@ from unisteer.adapt.asynchronous import ActingCopy, LearnerError, WeightBoard, c
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.episodes import reset_training_episode
 from unisteer.adapt.loop import Adaptation
-from unisteer.adapt.stepper import ChunkStepper
+from unisteer.adapt.stepper import ChunkStepper, chunk_noise
 from unisteer.constants import CONTROL_HZ
 
 
@@ -150,11 +150,11 @@ class SimWorker:
                 round_index: int, pure_grants: int = 0) -> dict[str, Any]:
         """Act ``n_chunks`` chunks with the latest weights (``[ObjectRef of a Snapshot]``, loaded at
         the call's first chunk boundary if newer; ``z ~ N(0, I)`` while ``warm``). Returns ``{"slot",
-        "incarnation", "version" (loaded), "chunks": [...], "episodes": [...]}``: per chunk
-        ``actor_obs``, ``z`` (None for a correction), ``reward``, ``next_actor_obs``, ``flags``,
-        ``steps``, ``corrected`` and, corrected, ``action_h: (H, 7)`` and ``cond`` for the learner's
-        inversion; per finished episode its success and chunk counts; ``periods`` / ``boundary`` /
-        ``takeover``: the control periods (s) of this call's steps when paced (as :func:`control_pacer`).
+        "incarnation", "version" (loaded), "chunks": [...], "episodes": [...]}``: per chunk its
+        :class:`~unisteer.adapt.stepper.Transition` (a correction's ``action_h: (H, 7)`` and
+        ``cond`` for the learner's inversion); per finished episode its success and chunk counts;
+        ``periods`` / ``boundary`` / ``takeover``: the control periods (s) of this call's steps when
+        paced (as :func:`control_pacer`).
         ``pure_grants``: pure human episodes granted with this call (the next ones it starts)."""
         import ray
 
@@ -176,17 +176,10 @@ class SimWorker:
         for _ in range(n_chunks):
             if not self.in_episode:
                 self._start_episode()
-            if warm:
-                z = torch.randn((1, *self.steered.actor_noise_shape), generator=self.noise_gen)
-            else:
-                z = self.acting.act({k: v[None] for k, v in self.stepper.actor_obs.items()})
+            z = chunk_noise(self.steered, self.stepper.actor_obs, warm=warm, generator=self.noise_gen,
+                            act=self.acting.act)
             rec = self.stepper.step(z)
-            row = {"actor_obs": rec.actor_obs, "reward": rec.reward, "next_actor_obs": rec.next_actor_obs,
-                   "flags": rec.flags, "steps": rec.steps, "corrected": rec.corrected,
-                   "new_intervention": rec.new_intervention, "z": rec.z, "version": self.acting.version}
-            if rec.corrected:
-                row.update(action_h=np.asarray(rec.action_h, np.float32), cond=rec.cond)
-            chunks.append(row)
+            chunks.append(rec.transition(version=self.acting.version))
             if rec.done:
                 episodes.append({"success": rec.terminated, **self.stepper.end_counts()})
                 self.episodes += 1
@@ -233,7 +226,7 @@ class RayAdaptation(Adaptation):
         if self.worker_policy_dir is None:
             raise ValueError("RayAdaptation needs policy_dir when the policy is passed in memory")
         self.board = WeightBoard()
-        self.acked = self.replaced = self.batches = 0
+        self.replaced = self.batches = 0
         self.lost: list[dict[str, Any]] = []  # one record per replaced worker
         self.workers: dict[int, Any] = {}
         self.incarnations: dict[int, int] = {}
@@ -297,48 +290,27 @@ class RayAdaptation(Adaptation):
 
     # ------------------------------------------------------------------ the learner
     def _ingest(self, batch: dict[str, Any], rs: RoundStats, bar: tqdm) -> None:
-        """Journal the batch's corrections (each acknowledged after its append), fill the buffers,
-        queue the batch's update steps, account for its chunks and finished episodes."""
-        cfg, st = self.cfg, self.state
+        """The batch's chunks through the one ingest (:meth:`Adaptation._ingest_chunk`: each
+        correction inverted and journaled, then acknowledged; the buffers; the update steps
+        queued), then its finished episodes (:meth:`Adaptation._episode_over`)."""
         self.batches += 1
         self.periods.extend(batch["periods"])
         self.boundary.extend(batch["boundary"])
         self.takeover.extend(batch["takeover"])
-        for row in batch["chunks"]:
-            obs, next_obs, flags = row["actor_obs"], row["next_actor_obs"], row["flags"]
-            reward = self._chunk_reward(row["reward"], flags["terminated"])
-            if row["corrected"]:
-                chunk = np.array(row["action_h"])  # a writable copy of Ray's read-only buffer
-                z_rl, target, err = self._correction_noise(chunk, row["cond"], rs, obs)
-                self.demo_buffer.add(obs, target, reward, next_obs, **flags, action_h=chunk,
-                                     inversion_error=err)  # the journal append (flushed)
-                self.acked += 1
-                if self.on_ack is not None:
-                    self.on_ack(self.acked - 1)
-                if z_rl is not None:
-                    self.rl_buffer.add(obs, z_rl, reward, next_obs, **flags)
-                    self.intervention_buffer.add(obs, z_rl, reward, next_obs, **flags)
-                rs.interventions += int(row["new_intervention"])
-                rs.human_steps += row["steps"]
-            else:
-                self.rl_buffer.add(obs, row["z"], reward, next_obs, **flags)
-            self.versions_seen.append(int(row["version"]))
-            st.env_steps += row["steps"]
-            st.chunks += 1
-            rs.env_steps += row["steps"]
-            bar.update(row["steps"])
-            if st.episodes >= cfg.warmup_episodes and len(self.rl_buffer) > 0:
-                self._pending.extend(self._chunk_steps())
+        for t in batch["chunks"]:
+            self.versions_seen.append(t.version)
+            self._ingest_chunk(t, rs, bar, stored=[])  # no value fit: episodes arrive in pieces
         for ep in batch["episodes"]:
-            st.episodes += 1
-            rs.end_episode(success=ep["success"], human_chunks=ep["human_chunks"],
-                           policy_chunks=ep["policy_chunks"], pure=ep["pure"])
+            self._episode_over(rs, bar, **ep)
             if ep["pure"]:
                 self.pure_owed[batch["slot"]] -= 1
-            if st.episodes >= cfg.warmup_episodes and not self.burst_done:
-                self.burst_done = True
-                if cfg.burst_updates and len(self.rl_buffer) and cfg.schedule != "sft_only":
-                    self._pending.extend(["rl"] * cfg.burst_updates)
+
+    def _update(self) -> None:
+        """Queue a chunk's update steps (:meth:`_play_round` runs them between polls)."""
+        self._pending.extend(self._chunk_steps())
+
+    def _burst(self, bar: tqdm) -> None:  # noqa: ARG002
+        self._pending.extend(self._burst_steps())
 
     def _poll(self, rs: RoundStats, bar: tqdm, timeout: float) -> None:
         """Take in every returned call (waiting up to ``timeout`` s for one); replace a worker whose

@@ -5,8 +5,10 @@ observe the state once (the base's ``cond`` and what the noise actor reads), cho
 decode a proposal ``G(s, z)``, show it to the human (who may replace it with a correction),
 execute the first ``execute_steps`` actions, observe the next state. :class:`ChunkStepper` does
 exactly that for one environment and returns a :class:`ChunkRecord` holding everything a
-transition needs; the methods differ only in where the noise comes from (the caller passes it) and
-what they do with the record (the learner-side ingest). The in-process loop
+transition needs; the methods differ only in where the noise comes from (the caller passes it,
+:func:`chunk_noise` for the noise methods) and what they do with the record. The noise methods'
+learner takes in the record's :class:`Transition` (``Adaptation._ingest_chunk``, the one ingest of
+the synchronous loop, the learner thread and the Ray learner). The in-process loop
 (:mod:`unisteer.adapt.loop`), its asynchronous variant, the Ray workers
 (:mod:`unisteer.adapt.ray_workers`), DAgger and HG-DAgger all step through this class.
 """
@@ -87,6 +89,58 @@ class ChunkRecord:
     @property
     def flags(self) -> dict[str, bool]:
         return {"terminated": self.terminated, "truncated": self.truncated}
+
+    def transition(self, *, version: int = 0) -> Transition:
+        """What the learner takes in of this chunk (``version``: of the actor weights it acted with)."""
+        return Transition(
+            episode=self.episode, index=self.index, actor_obs=self.actor_obs,
+            next_actor_obs=self.next_actor_obs, reward=self.reward, terminated=self.terminated,
+            truncated=self.truncated, steps=self.steps, z=self.z,
+            action_h=self.action_h, cond=self.cond if self.corrected else None,
+            new_intervention=self.new_intervention, prepared=self.prepared, version=version)
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One chunk as the noise methods' learner takes it in (:meth:`ChunkRecord.transition`; what a
+    Ray worker sends): the record without the proposal, the executed actions and the environment's
+    result. Fields as :class:`ChunkRecord`'s; ``reward`` is the environment's (the learner applies
+    its reward convention); ``cond`` is kept for a correction only (its inversion needs it);
+    ``version``: the actor weights' version it was acted with (Ray; 0 elsewhere)."""
+
+    episode: int
+    index: int
+    actor_obs: dict[str, np.ndarray]
+    next_actor_obs: dict[str, np.ndarray]
+    reward: float
+    terminated: bool
+    truncated: bool
+    steps: int
+    z: torch.Tensor | None
+    action_h: np.ndarray | None
+    cond: torch.Tensor | None
+    new_intervention: bool
+    prepared: Any = None
+    version: int = 0
+
+    @property
+    def corrected(self) -> bool:
+        return self.action_h is not None
+
+    @property
+    def flags(self) -> dict[str, bool]:
+        return {"terminated": self.terminated, "truncated": self.truncated}
+
+
+def chunk_noise(steered: SteeredPolicy, actor_obs: dict[str, np.ndarray], *, warm: bool,
+                generator: torch.Generator, act: Callable[[dict[str, np.ndarray]], torch.Tensor],
+                ) -> torch.Tensor:
+    """The noise methods' choice at a boundary, ``(1, *actor_noise_shape)``: the base policy's own
+    ``N(0, I)`` (drawn from ``generator``, in the actor's parametrisation) while ``warm``, else
+    ``act`` (the noise actor's sample) on a batch of the one ``actor_obs``."""
+    if warm:
+        return torch.randn((1, *steered.actor_noise_shape), generator=generator)
+    return act({k: v[None] for k, v in actor_obs.items()})
 
 
 class ChunkStepper:
