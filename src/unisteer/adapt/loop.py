@@ -1,4 +1,4 @@
-"""The online adaptation loop: DSRL and UniSteer (the paper's Algorithm 1) on one task.
+"""The paper's Algorithm 1, top to bottom: UniSteer (and DSRL, the same loop without a human).
 
 One RL step is one chunk. At each chunk boundary the loop encodes the state once, samples
 ``z ~ psi(.|s)`` (``N(0, I)`` during warm-up), decodes the chunk ``a = G(s, z)`` once and shows it to
@@ -14,12 +14,16 @@ After every chunk (past warm-up) come the update steps of the configured schedul
 Episodes are grouped in rounds;
 each round ends with accounting, an optional evaluation with the 20-trial protocol, and a
 checkpoint from which ``resume`` continues.
+
+Read :class:`Adaptation` from the top: a round, an episode, a chunk's ingest, a correction's noise,
+the update steps. What the run holds around it (the agent, the buffers, checkpoints, diagnostics,
+the acting hooks) is :class:`~unisteer.adapt.noise_run.NoiseRun`; rounds, evaluations and the run
+directory are :class:`~unisteer.adapt.run.RunBase`'s.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -27,16 +31,11 @@ import torch
 from tqdm.auto import tqdm
 
 from unisteer.adapt.accounting import RoundStats
-from unisteer.adapt.diagnostics import target_at_clip, target_conflict, value_fit, value_gaps
-from unisteer.adapt.learner import actor_obs_spec, build_noise_agent
-from unisteer.adapt.run import RunBase
-from unisteer.adapt.rundir import ReplayCheck
-from unisteer.adapt.steered import SteeredAgent
+from unisteer.adapt.diagnostics import target_at_clip
+from unisteer.adapt.noise_run import NoiseRun
 from unisteer.adapt.stepper import ChunkStepper, Transition, chunk_noise
 from unisteer.adapt.supervision import direct_update, sft_update
-from unisteer.envs import execute_chunk
-from unisteer.rl import DemoBuffer, ReplayBuffer, sample_mixed
-from unisteer.rl.journal import JournalError, rewind_journal, scan_journal
+from unisteer.rl import sample_mixed
 
 NO_INVERSION = -1.0
 """``inversion_error`` of a demo row under direct action supervision (no noise target exists)."""
@@ -63,248 +62,135 @@ def chunk_update_steps(schedule: str, *, rl_updates: int, sft_updates: int) -> l
     return [step for i in range(max(counts.values(), default=0)) for step in order if i < counts[step]]
 
 
-class Adaptation(RunBase):
-    """DSRL (``method="dsrl"``) or UniSteer (``method="unisteer"``); see :class:`RunBase` for the
-    arguments. The run directory also holds ``demo_buffer.journal``, the append-only demo buffer."""
+class Adaptation(NoiseRun):
+    """DSRL (``method="dsrl"``) or UniSteer (``method="unisteer"``): Algorithm 1 on the state of
+    :class:`~unisteer.adapt.noise_run.NoiseRun`; see :class:`~unisteer.adapt.run.RunBase` for the
+    arguments."""
 
-    on_ack: Callable[[int], None] | None = None
-    """Called with each correction's sequence number once it is journaled (the asynchronous and
-    Ray loops take it as an argument)."""
+    def _play_round(self, rs: RoundStats, bar: tqdm) -> None:
+        """One round's rollouts (Algorithm 1, line 2), the first ``pure_human_per_round`` of them
+        the human's alone."""
+        for e in range(self.cfg.episodes_per_round):
+            if self.state.env_steps >= self.cfg.total_env_steps:
+                break
+            self._episode(rs, pure=self.human is not None and e < self.cfg.pure_human_per_round, bar=bar)
 
-    def _build(self, *, resume: bool) -> None:
-        cfg = self.cfg
-        sac = cfg.sac_config()
-        shape = self.steered.actor_noise_shape
-        self.agent = build_noise_agent(cfg, self.steered, sac=sac)
-        spec = actor_obs_spec(self.steered)
-        self.rl_buffer = ReplayBuffer(sac.replay_capacity, spec, shape, seed=cfg.seed)
-        # The corrected transitions again (exact noise), for HIL-SERL-style mixed batches.
-        self.intervention_buffer = ReplayBuffer(sac.replay_capacity, spec, shape, seed=cfg.seed + 2)
-        journal = self.run_dir / "demo_buffer.journal"
-        if resume and journal.exists():
-            self.demo_buffer = DemoBuffer.from_journal(
-                journal, sac.replay_capacity, seed=cfg.seed + 1, repair=True
-            )
+    def _episode(self, rs: RoundStats, *, pure: bool, bar: tqdm) -> None:
+        """One rollout (Algorithm 1, lines 3-13): per chunk, the noise (:func:`chunk_noise`:
+        ``N(0, I)`` during the warm-up, then the actor's sample), one
+        :class:`~unisteer.adapt.stepper.ChunkStepper` step (decode, the human, execute; a
+        correction's noise prepared before it runs) and its :meth:`_ingest_chunk`; after the episode
+        the value fit and :meth:`_episode_over`. Unlike the paper's listing, whose updates follow the
+        rollout (lines 14-16), the update steps come after each chunk, as in DSRL (``utd_ratio``)."""
+        obs = self.start_episode(pure=pure)
+        stepper = ChunkStepper(self.steered, self.human, self.env, self._execute_step)
+        stepper.begin(obs, episode=self.state.episodes, pure=pure)
+        self._begin_episode()
+        warm = self.state.episodes < self.cfg.warmup_episodes
+        stored: list[list[Any]] = []  # [actor_obs, noise, reward] per chunk with a noise
+
+        def prepare(chunk: np.ndarray, cond: torch.Tensor, actor_obs: dict[str, np.ndarray]) -> Any:
+            return self._prepare_correction(chunk, cond, rs, actor_obs)
+
+        while True:
+            self._chunk_boundary()
+            z = chunk_noise(self.steered, stepper.actor_obs, warm=warm, generator=self.noise_gen,
+                            act=self._act)
+            rec = stepper.step(z, prepare=prepare)
+            self._ingest_chunk(rec.transition(), rs, bar, stored)
+            if rec.done:
+                break
+        if not warm:
+            self._fit_value(stored, terminated=rec.terminated)
+        self._episode_over(rs, bar, success=rec.terminated, **stepper.end_counts())
+
+    def _ingest_chunk(self, t: Transition, rs: RoundStats, bar: tqdm, stored: list[list[Any]]) -> None:
+        """The learner's side of one chunk, for every scheduler (this loop, the learner thread's,
+        the Ray learner's): the transition into the buffers (:meth:`_store_correction` or
+        :meth:`_store_policy_chunk`, ``stored`` as there), the counters, and, once the warm-up
+        episodes are in, the chunk's update steps (:meth:`_update`: run now, credited to the
+        learner thread, or queued)."""
+        cfg, st = self.cfg, self.state
+        row = {"obs": t.actor_obs, "reward": self._chunk_reward(t.reward, t.terminated),
+               "next_obs": t.next_actor_obs, "flags": t.flags}
+        if t.corrected:
+            self._store_correction(t.prepared, np.array(t.action_h), t.cond, row, rs, stored)
+            rs.interventions += int(t.new_intervention)
+            rs.human_steps += t.steps
         else:
-            self.demo_buffer = DemoBuffer(
-                sac.replay_capacity, spec, shape, chunk_shape=self.steered.noise_shape, seed=cfg.seed + 1,
-                journal=journal,
-            )
-        self.prior_buffer = self._warmup_targets(spec, shape) if cfg.sft_demo_fraction > 0 else None
-        self.sft_optimizer = torch.optim.Adam(self.agent.actor.parameters(), lr=cfg.sft_lr)
-        self.noise_gen = torch.Generator().manual_seed(cfg.seed)
-        self.burst_done = False
-        self.update_seconds = 0.0
-        self.acked = 0  # corrections journaled (on_ack told)
+            self._store_policy_chunk(row, t.z, stored)
+        st.env_steps += t.steps
+        st.chunks += 1
+        rs.env_steps += t.steps
+        bar.update(t.steps)
+        if st.episodes >= cfg.warmup_episodes and self._has_rl_rows():
+            self._update()
 
-    def _warmup_targets(self, spec: dict[str, Any], shape: tuple[int, int]) -> DemoBuffer:
-        """The base's warm-up demonstrations as SFT rows (``sft_demo_fraction``): one row every
-        ``execute_steps`` control steps of the demonstrations (a chunk-boundary state and the next
-        ``H`` demonstrated actions), its target made exactly as a correction's
-        (``target_handling``, from z = 0), not journaled: recomputed identically on resume."""
-        from unisteer.adapt.pretrain import ensure_demos, training_pairs
+    def _store_correction(self, prepared: Any, chunk: np.ndarray, cond: torch.Tensor,
+                          row: dict[str, Any], rs: RoundStats, stored: list[list[Any]]) -> None:
+        """Store an executed correction ``chunk: (H, 7)`` (Algorithm 1, line 8): ``row`` holds
+        ``obs``, ``reward``, ``next_obs`` (actor observations) and ``flags`` (terminated /
+        truncated); its noise is ``prepared`` (:meth:`_correction_noise` before it ran) or made now
+        (the Ray learner's corrections arrive after they ran); ``stored`` gets ``[obs, noise,
+        reward]`` for the episode's value fit."""
+        noise = prepared if prepared is not None else self._correction_noise(chunk, cond, rs, row["obs"])
+        z_rl = self._write_correction(noise, chunk, row)
+        if z_rl is not None:
+            stored.append([row["obs"], z_rl, row["reward"]])
 
-        cfg, st = self.cfg, self.steered
-        if cfg.obs_mode != "state" or cfg.supervision == "direct":
-            raise ValueError("sft_demo_fraction needs obs_mode='state' and noise targets (not 'direct')")
-        pspec = cfg.pretrain_spec()
-        episodes = ensure_demos(pspec, self.runs_dir, progress=False)
-        states, chunks, _ = training_pairs(pspec, episodes, st.horizon)
-        states, chunks = states[:: st.execute_steps], chunks[:: st.execute_steps]
-        buf = DemoBuffer(len(states), spec, shape, chunk_shape=st.noise_shape, seed=cfg.seed + 3)
-        options = self._regularise_options(None, from_zero=True)
-        project = cfg.project_steps if cfg.target_handling == "project" else 0
-        for a in range(0, len(states), 64):
-            obs = {"state": states[a: a + 64]}
-            cond = st.encode(obs)
-            out = st.bounded_target(chunks[a: a + 64], cond, cfg.noise_bound, method=cfg.supervision,
-                                    iters=cfg.inversion_iters, clip=cfg.target_clip, project_steps=project,
-                                    regularise=options)
-            for i in range(len(obs["state"])):
-                view = st.actor_obs({"state": obs["state"][i]}, cond=cond[i: i + 1])
-                buf.add(view, out.handled[i].float(), 0.0, view, terminated=False, truncated=False,
-                        action_h=chunks[a + i].astype(np.float32), inversion_error=float(out.handled_mse[i]))
-        return buf
+    def _write_correction(self, noise: tuple[torch.Tensor | None, torch.Tensor, float], chunk: np.ndarray,
+                          row: dict[str, Any]) -> torch.Tensor | None:
+        """The one place a correction enters the buffers (every scheduler's, the learner thread's
+        included): the demo buffer's row (the journal append, flushed; then ``on_ack(seq)``),
+        then, unless ``direct`` (``noise[0]`` None), the RL and intervention rows. ``noise``:
+        :meth:`_correction_noise`'s ``(RL noise, SFT target, error)``. Returns the RL noise."""
+        z_rl, target, err = noise
+        obs, reward, next_obs, flags = row["obs"], row["reward"], row["next_obs"], row["flags"]
+        self.demo_buffer.add(obs, target, reward, next_obs, **flags, action_h=chunk.astype(np.float32),
+                             inversion_error=err)
+        self.acked += 1
+        if self.on_ack is not None:
+            self.on_ack(self.acked - 1)
+        if z_rl is not None:
+            self.rl_buffer.add(obs, z_rl, reward, next_obs, **flags)
+            self.intervention_buffer.add(obs, z_rl, reward, next_obs, **flags)
+        return z_rl
 
-    def _persisted_rows(self) -> int:
-        return self.demo_buffer.num_added
+    def _store_policy_chunk(self, row: dict[str, Any], z: torch.Tensor, stored: list[list[Any]]) -> None:
+        """Store a chunk the policy chose with noise ``z: actor_noise_shape`` (Algorithm 1, line 11;
+        ``row`` as in :meth:`_store_correction`)."""
+        self.rl_buffer.add(row["obs"], z, row["reward"], row["next_obs"], **row["flags"])
+        stored.append([row["obs"], z, row["reward"]])
 
-    def _set_aside(self, keep_rows: int, *, replay: bool = True) -> ReplayCheck:
-        path = self.run_dir / "demo_buffer.journal"
-        if not path.exists():
-            return ReplayCheck([])
-        if not replay:  # a person's corrections: keep every complete row
-            rows = scan_journal(path).rows
-            if rows < keep_rows:
-                raise JournalError(f"{path} holds {rows} rows but the checkpoint counted {keep_rows}")
-            rw = rewind_journal(path, rows)  # moves a torn tail aside only
-            return ReplayCheck([], None, rw.torn.name if rw.torn else None, rw.torn_bytes,
-                               kept=rows - keep_rows)
-        rw = rewind_journal(path, keep_rows)
-        return ReplayCheck(
-            rw.records, rw.aside.name if rw.aside else None, rw.torn.name if rw.torn else None, rw.torn_bytes
-        )
+    def _episode_over(self, rs: RoundStats, bar: tqdm, *, success: bool, human_chunks: int,
+                      policy_chunks: int, pure: bool) -> None:
+        """Count a finished episode (every scheduler); the burst once the warm-up episodes are in."""
+        self.state.episodes += 1
+        if self.state.episodes >= self.cfg.warmup_episodes and not self.burst_done:
+            self._burst(bar)
+        rs.end_episode(success=success, human_chunks=human_chunks, policy_chunks=policy_chunks, pure=pure)
 
-    def _watch_replay(self, check: ReplayCheck) -> None:
-        self.demo_buffer.journal.on_append = check.check
+    def _prepare_correction(self, chunk: np.ndarray, cond: torch.Tensor, rs: RoundStats,
+                            actor_obs: dict[str, np.ndarray]) -> Any:
+        """Before a correction is executed: what :meth:`_store_correction` gets as ``prepared``;
+        here :meth:`_correction_noise`, now (the asynchronous loop leaves it to its learner)."""
+        return self._correction_noise(chunk, cond, rs, actor_obs)
 
-    def _extra_state(self) -> dict[str, Any]:
-        return {
-            "agent": self.agent.state_dict(),
-            "rl_buffer": self.rl_buffer.state_dict(),
-            "intervention_buffer": self.intervention_buffer.state_dict(),
-            "demo_rng": self.demo_buffer.rng.bit_generator.state,
-            "sft_optimizer": self.sft_optimizer.state_dict(),
-            "noise_gen": self.noise_gen.get_state(),
-            "burst_done": self.burst_done,
-            **({"prior_rng": self.prior_buffer.rng.bit_generator.state} if self.prior_buffer else {}),
-        }
-
-    def _load_extra_state(self, ck: dict[str, Any]) -> None:
-        self.agent.load_state_dict(ck["agent"])
-        self.rl_buffer.load_state_dict(ck["rl_buffer"])
-        self.intervention_buffer.load_state_dict(ck["intervention_buffer"])
-        self.demo_buffer.rng.bit_generator.state = ck["demo_rng"]  # its rows come from the journal
-        self.sft_optimizer.load_state_dict(ck["sft_optimizer"])
-        self.noise_gen.set_state(ck["noise_gen"])
-        self.burst_done = bool(ck["burst_done"])
-        if self.prior_buffer is not None:
-            self.prior_buffer.rng.bit_generator.state = ck["prior_rng"]
-        # The demo buffer holds the journal's rows up to the checkpoint (RunBase._rewind moved the
-        # later ones aside; the replayed round regenerates them), so every buffer is as it was; with
-        # a person (not replayable) it also holds their rows given since, which _rewind kept.
-
-    # ------------------------------------------------------------------ learning
-    def _sft_step(self) -> None:
-        """One SFT step on a demo batch (``sft_demo_fraction`` of it from the warm-up demonstrations'
-        targets, all of it while no correction is in)."""
-        n = self.cfg.sft_batch_size
-        if self.prior_buffer is None:
-            batch = self.demo_buffer.sample(n)
-        elif len(self.demo_buffer) == 0:
-            batch = self.prior_buffer.sample(n)
-        else:
-            batch = sample_mixed(self.demo_buffer, self.prior_buffer, n, self.cfg.sft_demo_fraction)
+    def _correction_noise(self, chunk: np.ndarray, cond: torch.Tensor, rs: RoundStats,
+                          actor_obs: dict[str, np.ndarray] | None = None,
+                          ) -> tuple[torch.Tensor | None, torch.Tensor, float]:
+        """A correction ``chunk: (H, 7)``'s ``(RL noise or None, SFT target, error)``:
+        :meth:`_invert`, or nothing to invert under ``direct`` supervision (Table 2's third row)."""
         if self.cfg.supervision == "direct":
-            self.accumulate(direct_update(self.agent, self.sft_optimizer, batch, steered=self.steered))
-        else:
-            self.accumulate(
-                sft_update(
-                    self.agent,
-                    self.sft_optimizer,
-                    batch,
-                    clip=self.cfg.target_clip,
-                    max_error=self.cfg.sft_max_error,
-                    output=self.cfg.sft_output,
-                )
-            )
-
-    def _rl_step(self) -> None:
-        """One SAC update on a batch of the RL buffer, ``intervention_batch_fraction`` of it from
-        the corrected transitions (UniSteer; DSRL has none)."""
-        start = time.perf_counter()
-        frac = self.cfg.intervention_batch_fraction if self.cfg.uses_human else 0.0
-        batch = sample_mixed(self.rl_buffer, self.intervention_buffer, self.agent.cfg.batch_size, frac)
-        self.accumulate(self.agent.update(batch))
-        self.update_seconds += time.perf_counter() - start
-
-    def _round_metrics(self) -> dict[str, float]:
-        """``train/num_updates`` (SAC updates so far), ``train/update_seconds`` (their wall time
-        in this process; a resumed run counts from the resume) and :meth:`_value_diagnostics`."""
-        return {
-            "train/num_updates": float(self.agent.num_updates),
-            "train/update_seconds": self.update_seconds,
-            **self._value_diagnostics(),
-            **self._target_diagnostics(),
-        }
-
-    def _target_diagnostics(self) -> dict[str, float]:
-        """:func:`~unisteer.adapt.diagnostics.target_conflict` over every correction so far (none
-        under ``direct``: no noise target)."""
-        if self.cfg.supervision == "direct":
-            return {}
-        return target_conflict(self.demo_buffer, self.steered.normalize_chunk)
-
-    def _value_diagnostics(self) -> dict[str, float]:
-        """:func:`~unisteer.adapt.diagnostics.value_gaps` on the RL buffer and the demo buffer's
-        targets (none under ``direct``)."""
-        buffers = {"stored": self.rl_buffer}
-        if self.cfg.supervision != "direct":
-            buffers["target"] = self.demo_buffer
-        return value_gaps(self.agent, buffers)
-
-    def _chunk_steps(self) -> list[str]:
-        """The update steps after one chunk (:func:`chunk_update_steps`); without a human (DSRL)
-        SAC only, and no SFT step before the demo buffer has a row. The asynchronous loop credits
-        this bound method, so it is resolved in the learner thread when the learner reaches it."""
-        cfg = self.cfg
-        schedule = cfg.schedule if cfg.uses_human else "rl_only"
-        has_rows = len(self.demo_buffer) > 0 or self.prior_buffer is not None
-        sft = cfg.sft_updates_per_chunk if has_rows else 0
-        return chunk_update_steps(schedule, rl_updates=self.agent.cfg.utd_ratio, sft_updates=sft)
-
-    def _update(self) -> None:
-        """Run :meth:`_chunk_steps` now."""
-        steps = {"rl": self._rl_step, "sft": self._sft_step}
-        for step in self._chunk_steps():
-            steps[step]()
-
-    def _burst_steps(self) -> list[str]:
-        """The burst, once the warm-up episodes are in: ``burst_updates`` SAC updates (dsrl_pi0's
-        5 000); none under ``sft_only`` or without an RL row. Marks it done."""
-        self.burst_done = True
-        if self.cfg.burst_updates == 0 or not self._has_rl_rows() or self.cfg.schedule == "sft_only":
-            return []
-        return ["rl"] * self.cfg.burst_updates
-
-    def _burst(self, bar: tqdm) -> None:
-        """Run :meth:`_burst_steps` now."""
-        steps = self._burst_steps()
-        if not steps:
-            return
-        bar.set_postfix_str(f"burst of {len(steps)} updates")
-        for _ in steps:
-            self._rl_step()
-        bar.set_postfix_str("")
-
-    def _chunk_reward(self, reward: float, terminated: bool) -> float:
-        """The learner's reward for one executed chunk (``reward`` convention of the config)."""
-        if self.cfg.reward == "minus_one":
-            return 0.0 if terminated else -1.0
-        return float(reward)
-
-    def _log_value_fit(self, rows: Sequence[Sequence[Any]], *, terminated: bool) -> None:
-        """:func:`~unisteer.adapt.diagnostics.value_fit` over one episode's ``(actor_obs, z,
-        reward)`` rows, into the round's means."""
-        self.accumulate(value_fit(self.agent, rows, terminated=terminated))
-
-    # ------------------------------------------------------------------ acting
-    def _actor_batch(self, actor_obs: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        return {k: v[None] for k, v in actor_obs.items()}
-
-    def _regularise_options(self, actor_obs: dict[str, np.ndarray] | None, *,
-                            from_zero: bool = False) -> dict[str, Any] | None:
-        """:func:`~unisteer.flow.regularised_target`'s options under ``target_handling="regularised"``
-        (None otherwise); ``target_ref="actor"`` reads the actor's current mean at ``actor_obs``
-        unless ``from_zero`` (the warm-up demonstrations' targets, made before any learning)."""
-        cfg = self.cfg
-        if cfg.target_handling != "regularised":
-            return None
-        z_ref = None
-        if cfg.target_ref == "actor" and not from_zero:
-            if actor_obs is None:
-                raise ValueError("target_ref='actor' needs the correction's actor observation")
-            with torch.no_grad():
-                z_ref = self.agent.act(self._actor_batch(actor_obs), deterministic=True)
-            z_ref = self.steered.expand(z_ref).to(self.steered.policy.dtype)
-        weights = None if cfg.target_weights is None else torch.tensor(cfg.target_weights)
-        return {"lam": cfg.target_lambda, "z_ref": z_ref, "weights": weights, "steps": cfg.regularise_steps}
+            return None, torch.zeros(self.steered.actor_noise_shape), NO_INVERSION
+        return self._invert(chunk, cond, rs, actor_obs)
 
     def _invert(
         self, chunk: np.ndarray, cond: torch.Tensor, rs: RoundStats,
         actor_obs: dict[str, np.ndarray] | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor, float]:
-        """Noise for a correction ``chunk: (H, 7)``: ``(RL noise, SFT target, its action MSE)``.
+        """Noise for a correction ``chunk: (H, 7)`` (Algorithm 1, line 6): ``(RL noise, SFT target,
+        its action MSE)``.
 
         Full parametrisation: the RL noise is the SFT target (``rl_correction_noise=in_bound``) or
         the exact inverse (``exact``: it decodes to the executed action); the SFT target is the
@@ -340,152 +226,70 @@ class Adaptation(RunBase):
         rs.target_at_clip.append(float(target_at_clip(handled, b * cfg.target_clip)[0]))
         return z_rl[0].float(), handled[0].float(), float(handled_mse[0])
 
-    # The episode loop below is the synchronous and the asynchronous loop's alike
-    # (:class:`~unisteer.adapt.async_loop.AsyncAdaptation` overrides only the hooks that follow).
-    def _begin_episode(self) -> None:
-        """Hook: an episode begins (the asynchronous loop restarts its pacer)."""
+    def _chunk_steps(self) -> list[str]:
+        """The update steps after one chunk (:func:`chunk_update_steps`); without a human (DSRL)
+        SAC only, and no SFT step before the demo buffer has a row. The asynchronous loop credits
+        this bound method, so it is resolved in the learner thread when the learner reaches it."""
+        cfg = self.cfg
+        schedule = cfg.schedule if cfg.uses_human else "rl_only"
+        has_rows = len(self.demo_buffer) > 0 or self.prior_buffer is not None
+        sft = cfg.sft_updates_per_chunk if has_rows else 0
+        return chunk_update_steps(schedule, rl_updates=self.agent.cfg.utd_ratio, sft_updates=sft)
 
-    def _chunk_boundary(self) -> None:
-        """Hook: before each chunk's noise is chosen (the asynchronous loop loads new weights)."""
+    def _update(self) -> None:
+        """Run :meth:`_chunk_steps` now."""
+        steps = {"rl": self._rl_step, "sft": self._sft_step}
+        for step in self._chunk_steps():
+            steps[step]()
 
-    def _act(self, batch: dict[str, np.ndarray]) -> torch.Tensor:
-        """The noise actor's sample ``(1, *actor_noise_shape)`` for a batch of one observation."""
-        return self.agent.act(batch)
-
-    def _execute(self, actions: np.ndarray, *, takeover: bool = False) -> Any:  # noqa: ARG002
-        """Execute ``actions: (n, 7)`` (``takeover``: the human's chunk) and return its result."""
-        return execute_chunk(self.env, actions)
-
-    def _correction_noise(self, chunk: np.ndarray, cond: torch.Tensor, rs: RoundStats,
-                          actor_obs: dict[str, np.ndarray] | None = None,
-                          ) -> tuple[torch.Tensor | None, torch.Tensor, float]:
-        """A correction ``chunk: (H, 7)``'s ``(RL noise or None, SFT target, error)``:
-        :meth:`_invert`, or nothing to invert under ``direct`` supervision (Table 2's third row)."""
-        if self.cfg.supervision == "direct":
-            return None, torch.zeros(self.steered.actor_noise_shape), NO_INVERSION
-        return self._invert(chunk, cond, rs, actor_obs)
-
-    def _prepare_correction(self, chunk: np.ndarray, cond: torch.Tensor, rs: RoundStats,
-                            actor_obs: dict[str, np.ndarray]) -> Any:
-        """Before a correction is executed: what :meth:`_store_correction` gets as ``prepared``;
-        here :meth:`_correction_noise`, now (the asynchronous loop leaves it to its learner)."""
-        return self._correction_noise(chunk, cond, rs, actor_obs)
-
-    def _store_correction(self, prepared: Any, chunk: np.ndarray, cond: torch.Tensor,
-                          row: dict[str, Any], rs: RoundStats, stored: list[list[Any]]) -> None:
-        """Store an executed correction ``chunk: (H, 7)``: ``row`` holds ``obs``, ``reward``,
-        ``next_obs`` (actor observations) and ``flags`` (terminated / truncated); its noise is
-        ``prepared`` (:meth:`_correction_noise` before it ran) or made now (the Ray learner's
-        corrections arrive after they ran); ``stored`` gets ``[obs, noise, reward]`` for the
-        episode's value fit."""
-        noise = prepared if prepared is not None else self._correction_noise(chunk, cond, rs, row["obs"])
-        z_rl = self._write_correction(noise, chunk, row)
-        if z_rl is not None:
-            stored.append([row["obs"], z_rl, row["reward"]])
-
-    def _write_correction(self, noise: tuple[torch.Tensor | None, torch.Tensor, float], chunk: np.ndarray,
-                          row: dict[str, Any]) -> torch.Tensor | None:
-        """The one place a correction enters the buffers (every scheduler's, the learner thread's
-        included): the demo buffer's row (the journal append, flushed; then ``on_ack(seq)``),
-        then, unless ``direct`` (``noise[0]`` None), the RL and intervention rows. ``noise``:
-        :meth:`_correction_noise`'s ``(RL noise, SFT target, error)``. Returns the RL noise."""
-        z_rl, target, err = noise
-        obs, reward, next_obs, flags = row["obs"], row["reward"], row["next_obs"], row["flags"]
-        self.demo_buffer.add(obs, target, reward, next_obs, **flags, action_h=chunk.astype(np.float32),
-                             inversion_error=err)
-        self.acked += 1
-        if self.on_ack is not None:
-            self.on_ack(self.acked - 1)
-        if z_rl is not None:
-            self.rl_buffer.add(obs, z_rl, reward, next_obs, **flags)
-            self.intervention_buffer.add(obs, z_rl, reward, next_obs, **flags)
-        return z_rl
-
-    def _store_policy_chunk(self, row: dict[str, Any], z: torch.Tensor, stored: list[list[Any]]) -> None:
-        """Store a chunk the policy chose with noise ``z: actor_noise_shape`` (``row`` as in
-        :meth:`_store_correction`)."""
-        self.rl_buffer.add(row["obs"], z, row["reward"], row["next_obs"], **row["flags"])
-        stored.append([row["obs"], z, row["reward"]])
-
-    def _has_rl_rows(self) -> bool:
-        """Whether the RL buffer has (or will have, asynchronously) a row to update on."""
-        return len(self.rl_buffer) > 0
-
-    def _fit_value(self, stored: list[list[Any]], *, terminated: bool) -> None:
-        """After a post-warm-up episode: :meth:`_log_value_fit` over its stored rows."""
-        self._log_value_fit(stored, terminated=terminated)
-
-    def _ingest_chunk(self, t: Transition, rs: RoundStats, bar: tqdm, stored: list[list[Any]]) -> None:
-        """The learner's side of one chunk, for every scheduler (this loop, the learner thread's,
-        the Ray learner's): the transition into the buffers (:meth:`_store_correction` or
-        :meth:`_store_policy_chunk`, ``stored`` as there), the counters, and, once the warm-up
-        episodes are in, the chunk's update steps (:meth:`_update`: run now, credited to the
-        learner thread, or queued)."""
-        cfg, st = self.cfg, self.state
-        row = {"obs": t.actor_obs, "reward": self._chunk_reward(t.reward, t.terminated),
-               "next_obs": t.next_actor_obs, "flags": t.flags}
-        if t.corrected:
-            self._store_correction(t.prepared, np.array(t.action_h), t.cond, row, rs, stored)
-            rs.interventions += int(t.new_intervention)
-            rs.human_steps += t.steps
+    def _sft_step(self) -> None:
+        """One SFT step on a demo batch (Algorithm 1, line 15; ``sft_demo_fraction`` of it from the
+        warm-up demonstrations' targets, all of it while no correction is in)."""
+        n = self.cfg.sft_batch_size
+        if self.prior_buffer is None:
+            batch = self.demo_buffer.sample(n)
+        elif len(self.demo_buffer) == 0:
+            batch = self.prior_buffer.sample(n)
         else:
-            self._store_policy_chunk(row, t.z, stored)
-        st.env_steps += t.steps
-        st.chunks += 1
-        rs.env_steps += t.steps
-        bar.update(t.steps)
-        if st.episodes >= cfg.warmup_episodes and self._has_rl_rows():
-            self._update()
+            batch = sample_mixed(self.demo_buffer, self.prior_buffer, n, self.cfg.sft_demo_fraction)
+        if self.cfg.supervision == "direct":
+            self.accumulate(direct_update(self.agent, self.sft_optimizer, batch, steered=self.steered))
+        else:
+            self.accumulate(
+                sft_update(
+                    self.agent,
+                    self.sft_optimizer,
+                    batch,
+                    clip=self.cfg.target_clip,
+                    max_error=self.cfg.sft_max_error,
+                    output=self.cfg.sft_output,
+                )
+            )
 
-    def _episode_over(self, rs: RoundStats, bar: tqdm, *, success: bool, human_chunks: int,
-                      policy_chunks: int, pure: bool) -> None:
-        """Count a finished episode (every scheduler); the burst once the warm-up episodes are in."""
-        self.state.episodes += 1
-        if self.state.episodes >= self.cfg.warmup_episodes and not self.burst_done:
-            self._burst(bar)
-        rs.end_episode(success=success, human_chunks=human_chunks, policy_chunks=policy_chunks, pure=pure)
+    def _rl_step(self) -> None:
+        """One SAC update on a batch of the RL buffer (Algorithm 1, line 16),
+        ``intervention_batch_fraction`` of it from the corrected transitions (UniSteer; DSRL has
+        none)."""
+        start = time.perf_counter()
+        frac = self.cfg.intervention_batch_fraction if self.cfg.uses_human else 0.0
+        batch = sample_mixed(self.rl_buffer, self.intervention_buffer, self.agent.cfg.batch_size, frac)
+        self.accumulate(self.agent.update(batch))
+        self.update_seconds += time.perf_counter() - start
 
-    def _episode(self, rs: RoundStats, *, pure: bool, bar: tqdm) -> None:
-        """One episode of Algorithm 1: per chunk, the noise (:func:`chunk_noise`: ``N(0, I)`` during
-        the warm-up, then the actor's sample), one :class:`~unisteer.adapt.stepper.ChunkStepper`
-        step (decode, the human, execute; a correction's noise prepared before it runs) and its
-        :meth:`_ingest_chunk`; after the episode the value fit and :meth:`_episode_over`."""
-        obs = self.start_episode(pure=pure)
-        stepper = ChunkStepper(self.steered, self.human, self.env, self._execute_step)
-        stepper.begin(obs, episode=self.state.episodes, pure=pure)
-        self._begin_episode()
-        warm = self.state.episodes < self.cfg.warmup_episodes
-        stored: list[list[Any]] = []  # [actor_obs, noise, reward] per chunk with a noise
+    def _burst_steps(self) -> list[str]:
+        """The burst, once the warm-up episodes are in: ``burst_updates`` SAC updates (dsrl_pi0's
+        5 000); none under ``sft_only`` or without an RL row. Marks it done."""
+        self.burst_done = True
+        if self.cfg.burst_updates == 0 or not self._has_rl_rows() or self.cfg.schedule == "sft_only":
+            return []
+        return ["rl"] * self.cfg.burst_updates
 
-        def prepare(chunk: np.ndarray, cond: torch.Tensor, actor_obs: dict[str, np.ndarray]) -> Any:
-            return self._prepare_correction(chunk, cond, rs, actor_obs)
-
-        while True:
-            self._chunk_boundary()
-            z = chunk_noise(self.steered, stepper.actor_obs, warm=warm, generator=self.noise_gen,
-                            act=self._act)
-            rec = stepper.step(z, prepare=prepare)
-            self._ingest_chunk(rec.transition(), rs, bar, stored)
-            if rec.done:
-                break
-        if not warm:
-            self._fit_value(stored, terminated=rec.terminated)
-        self._episode_over(rs, bar, success=rec.terminated, **stepper.end_counts())
-
-    def _execute_step(self, actions: np.ndarray, takeover: bool) -> Any:
-        return self._execute(actions, takeover=takeover)
-
-    # ------------------------------------------------------------------ rounds
-    def _play_round(self, rs: RoundStats, bar: tqdm) -> None:
-        for e in range(self.cfg.episodes_per_round):
-            if self.state.env_steps >= self.cfg.total_env_steps:
-                break
-            self._episode(rs, pure=self.human is not None and e < self.cfg.pure_human_per_round, bar=bar)
-
-    def eval_agent(self, mode: str) -> SteeredAgent:
-        """The current noise actor steering the frozen policy: its mean ``b * tanh(mu(s))``
-        (``mode``) or a seeded sample ``z ~ psi(.|s)`` (``sample``); see
-        :mod:`unisteer.adapt.evaluation`."""
-        from unisteer.adapt.evaluation import actor_agent
-
-        return actor_agent(self.steered, self.agent, mode, self._actor_batch)
+    def _burst(self, bar: tqdm) -> None:
+        """Run :meth:`_burst_steps` now."""
+        steps = self._burst_steps()
+        if not steps:
+            return
+        bar.set_postfix_str(f"burst of {len(steps)} updates")
+        for _ in steps:
+            self._rl_step()
+        bar.set_postfix_str("")

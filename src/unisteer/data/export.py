@@ -31,13 +31,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from unisteer.adapt.loop import NO_INVERSION
 from unisteer.constants import CONTROL_HZ
 from unisteer.data.lerobot_v3 import Feature, Frames, column_names, write_dataset
 from unisteer.errors import UserError
 
 ACTION_NAMES = ["x", "y", "z", "rx", "ry", "rz", "gripper"]
 PROPRIO_NAMES = ["tcp_x", "tcp_y", "tcp_z", "tcp_rx", "tcp_ry", "tcp_rz", "gripper_openness"]
-NO_INVERSION = -1.0
 DECODE_BATCH = 512
 
 
