@@ -10,9 +10,9 @@ from tqdm import tqdm
 from unisteer.adapt import HGDAgger
 from unisteer.adapt.accounting import RoundStats
 from unisteer.adapt.action_space import load_segments
+from unisteer.adapt.checkpoint import policy_fingerprint
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.metrics import read_metrics
-from unisteer.adapt.run import policy_fingerprint
 
 TINY = dict(
     task="pick_spoon",

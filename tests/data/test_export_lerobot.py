@@ -12,10 +12,9 @@ import numpy as np
 import pytest
 import torch
 
-from unisteer.adapt.checkpoint import load_checkpoint, path_in_run, save_checkpoint
+from unisteer.adapt.checkpoint import load_checkpoint, path_in_run, policy_fingerprint, save_checkpoint
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.learner import actor_obs_spec, steered_policy
-from unisteer.adapt.run import policy_fingerprint
 from unisteer.cli import main
 from unisteer.data import Feature, Frames, check_dataset, export_lerobot, read_dataset, write_dataset
 from unisteer.policies import FlowMatchingPolicy, FlowMatchingPolicyConfig

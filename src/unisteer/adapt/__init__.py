@@ -6,12 +6,13 @@ summary = run.run()
 """
 
 from unisteer.adapt.agents import register as _register_agents
+from unisteer.adapt.checkpoint import policy_fingerprint
 from unisteer.adapt.config import AdaptConfig
 from unisteer.adapt.dagger import DAgger
 from unisteer.adapt.hg_dagger import HGDAgger
 from unisteer.adapt.loop import Adaptation
 from unisteer.adapt.pretrain import PretrainSpec, pretrain
-from unisteer.adapt.run import RunBase, policy_fingerprint
+from unisteer.adapt.run import RunBase
 from unisteer.adapt.steered import SteeredAgent, SteeredPolicy
 
 _register_agents()

@@ -125,3 +125,11 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if not isinstance(ck, dict) or "state" not in ck or "config" not in ck:
         raise CheckpointError(f"{path}: not a unisteer run checkpoint (no config/state)")
     return ck
+
+
+def policy_fingerprint(policy: torch.nn.Module) -> str:
+    """sha256 over every tensor of ``policy.state_dict()`` (bit-identical weights <=> same hash):
+    what a checkpoint and ``summary.json`` (``policy_sha256_before``) name the base by."""
+    from unisteer.policies.generator import state_fingerprint
+
+    return state_fingerprint(policy)

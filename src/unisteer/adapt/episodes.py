@@ -31,6 +31,30 @@ def check_scene_run(cfg: AdaptConfig) -> None:
                          "(--human DEVICE)")
 
 
+def run_env(cfg: AdaptConfig, robot: str | None, robot_options: dict[str, Any] | None, human: Any, *,
+            image_size: int) -> tuple[Any, Any]:
+    """The environment a run's episodes are played on, and its human: the task's simulator
+    (``robot`` None), the simulator behind the robot protocol (``robot`` a name of
+    :data:`unisteer.robots.sim.ROBOTS`: the human is wrapped to read the robot's state), or a real
+    scene (a name of :data:`unisteer.robots.scene.SCENES`, with ``robot_options``: the operator
+    resets it and labels success; :func:`check_scene_run` first)."""
+    if robot is not None and is_scene(robot):
+        from unisteer.envs import task_class
+        from unisteer.robots.scene import SCENES
+
+        check_scene_run(cfg)
+        home = task_home(task_class(cfg.task))
+        return SCENES[robot](robot_options or {}, image_size=image_size, task_home=home), human
+    from unisteer.envs import make
+
+    env = make(cfg.task, obs_mode=cfg.obs_mode, shift=cfg.shift, image_size=image_size)
+    if robot is None:
+        return env, human
+    from unisteer.robots.sim import attach_robot
+
+    return attach_robot(robot, env, human)
+
+
 def task_home(task_cls: Any) -> list[float]:
     """The pose a task's episodes start from, ``(7,)`` (its ``home_pos`` in m, the identity
     rotation, the gripper open): where a real scene's arm goes before each episode

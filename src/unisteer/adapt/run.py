@@ -26,31 +26,33 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 from tqdm.auto import tqdm
 
 from unisteer.adapt.accounting import LoopState, RoundStats, RunPaused
 from unisteer.adapt.bases import BaseSpec, as_spec, build_base, check_base_method, check_drives, check_horizon
 from unisteer.adapt.checkpoint import load_checkpoint, path_in_run, save_checkpoint
 from unisteer.adapt.config import EVAL_MODES, AdaptConfig
-from unisteer.adapt.episodes import check_scene_run, is_scene, reset_training_episode, task_home
+from unisteer.adapt.episodes import is_scene, reset_training_episode, run_env
 from unisteer.adapt.evaluation import eval_record, flow_agent
 from unisteer.adapt.learner import steered_policy
 from unisteer.adapt.metrics import MetricLogger, read_metrics, set_aside_metrics
 from unisteer.adapt.pretrain import pretrain
-from unisteer.adapt.rundir import ReplayCheck, RunDirError, config_text, read_config_json
+from unisteer.adapt.rundir import (
+    ReplayCheck,
+    RunDirError,
+    config_text,
+    read_config_json,
+    record_robot,
+    report_replay,
+    resume_totals,
+)
 from unisteer.constants import CONTROL_HZ
-from unisteer.envs import make, task_class
+from unisteer.envs import task_class
 from unisteer.errors import one_line
 from unisteer.eval.protocol import Agent, evaluate
 from unisteer.files import write_atomic
 from unisteer.policies import FlowMatchingPolicy
-from unisteer.policies.generator import FrozenGenerator, state_fingerprint
-
-
-def policy_fingerprint(policy: torch.nn.Module) -> str:
-    """sha256 over every tensor of ``policy.state_dict()`` (bit-identical weights <=> same hash)."""
-    return state_fingerprint(policy)
+from unisteer.policies.generator import FrozenGenerator
 
 
 class RunBase:
@@ -107,18 +109,7 @@ class RunBase:
         self.human = cfg.make_human(self.steered.horizon)
         self.robot = robot
         self.scene = robot is not None and is_scene(robot)
-        if self.scene:  # the real arm: the operator resets the scene and labels success
-            from unisteer.robots.scene import SCENES
-
-            check_scene_run(cfg)
-            self.env = SCENES[robot](robot_options or {}, image_size=self.image_size,
-                                     task_home=task_home(self.task_cls))
-        else:
-            self.env = make(cfg.task, obs_mode=cfg.obs_mode, shift=cfg.shift, image_size=self.image_size)
-        if robot is not None and not self.scene:  # the same task through the robot protocol
-            from unisteer.robots.sim import attach_robot
-
-            self.env, self.human = attach_robot(robot, self.env, self.human)
+        self.env, self.human = run_env(cfg, robot, robot_options, self.human, image_size=self.image_size)
         if self.base_kind != "unisteer":
             check_drives(policy, self.env)
         if hasattr(self.env, "stop_handler"):  # a real scene: a stop pauses at the next reset
@@ -141,7 +132,7 @@ class RunBase:
         write_atomic(self.run_dir / "config.json", config_text(cfg))
         self.logger = MetricLogger(self.run_dir, tensorboard=tensorboard)
         if self.scene:
-            self._record_robot(resume=resume)
+            record_robot(self.run_dir, self.state, self.env.settings, resume=resume)
         if resume and self._resume_event is not None:
             self.logger.log("resume", self._resume_event)
 
@@ -286,16 +277,6 @@ class RunBase:
         self.logger.log("eval", rec)
         return rec
 
-    def _record_robot(self, *, resume: bool) -> None:
-        """Append what the real robot runs with this time (``SceneEnv.settings``: limits,
-        calibration, CAN port, speed, episode settings) to ``robot.jsonl``, one line per start or
-        resume, so every stretch of the run names the arm's settings (a resume may change them)."""
-        line = {"event": "resume" if resume else "start", "round": self.state.round,
-                "env_steps": self.state.env_steps, "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                **self.env.settings}
-        with (self.run_dir / "robot.jsonl").open("a") as f:
-            f.write(json.dumps(line, default=str) + "\n")
-
     def _on_stop(self, stop: Exception) -> None:
         """A stop latched on the scene, met at the reset of a training episode or an evaluation
         trial: logged (``stop`` record: ``stop/kind``, ``stop/message`` and the scene's counts), then
@@ -435,19 +416,9 @@ class RunBase:
         self._load_extra_state(ck)
 
     def _report_replay(self) -> None:
-        """After the replayed round's checkpoint: how the regenerated records matched the set-aside
-        ones (``resume.jsonl``; a one-line warning on any mismatch)."""
+        """After the replayed round's checkpoint: :func:`~unisteer.adapt.rundir.report_replay`."""
         check, self.replay = self.replay, None
-        if check is None or not (check.expected or check.torn_bytes):
-            return
-        with (self.run_dir / "resume.jsonl").open("a") as f:
-            event = {"event": "replay_checked", "round": self.state.round, **check.record()}
-            f.write(json.dumps(event) + "\n")
-        if check.mismatched or check.unreplayed:
-            print(f"{self.run_dir}: the replayed round regenerated {check.matched} of "
-                  f"{len(check.expected)} set-aside correction records identically ({check.mismatched} "
-                  f"differ, {check.unreplayed} not regenerated; the originals stay in {check.side_file})",
-                  file=sys.stderr)
+        report_replay(self.run_dir, self.state.round, check)
 
     # ------------------------------------------------------------------ the run
     def run(self, *, max_rounds: int | None = None) -> dict[str, Any]:
@@ -511,26 +482,10 @@ class RunBase:
             "policy_sha256_before": self.fingerprint,
             "policy_sha256_after": after,
             "policy_frozen": after == self.fingerprint,
-            "resumes": self._resume_summary(),
+            "resumes": resume_totals(self.run_dir),
         }
         write_atomic(self.run_dir / "summary.json", json.dumps(summary, indent=2))
         return summary
-
-    def _resume_summary(self) -> dict[str, int]:
-        """Totals of ``resume.jsonl``: resumes, correction records set aside and how the replays
-        matched them, a person's rows kept, torn bytes moved aside (all 0 for a run never resumed)."""
-        path = self.run_dir / "resume.jsonl"
-        events = [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
-        starts = [e for e in events if e["event"] == "resume"]
-        checks = [e for e in events if e["event"] == "replay_checked"]
-        return {
-            "resumes": len(starts),
-            "set_aside": sum(e["set_aside"] for e in starts),
-            "kept": sum(e.get("kept", 0) for e in starts),
-            "torn_bytes": sum(e["torn_bytes"] for e in starts),
-            "replay_matched": sum(e["replay_matched"] for e in checks),
-            "replay_mismatched": sum(e["replay_mismatched"] for e in checks),
-        }
 
     def close(self) -> None:
         self.logger.close()

@@ -5,6 +5,8 @@ records a resume set aside (docs/adaptation.md, "The run directory" and "Resume"
 from __future__ import annotations
 
 import json
+import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -90,3 +92,46 @@ class ReplayCheck:
         return {"set_aside": len(self.expected), "side_file": self.side_file, "torn_file": self.torn_file,
                 "torn_bytes": self.torn_bytes, "replay_matched": self.matched,
                 "replay_mismatched": self.mismatched, "unreplayed": self.unreplayed, "kept": self.kept}
+
+
+def report_replay(run_dir: Path, round_index: int, check: ReplayCheck | None) -> None:
+    """After a replayed round's checkpoint: how its regenerated correction records matched the
+    set-aside ones, appended to ``resume.jsonl`` (a one-line warning on stderr on any mismatch);
+    nothing when nothing was set aside."""
+    if check is None or not (check.expected or check.torn_bytes):
+        return
+    with (run_dir / "resume.jsonl").open("a") as f:
+        f.write(json.dumps({"event": "replay_checked", "round": round_index, **check.record()}) + "\n")
+    if check.mismatched or check.unreplayed:
+        print(f"{run_dir}: the replayed round regenerated {check.matched} of "
+              f"{len(check.expected)} set-aside correction records identically ({check.mismatched} "
+              f"differ, {check.unreplayed} not regenerated; the originals stay in {check.side_file})",
+              file=sys.stderr)
+
+
+def resume_totals(run_dir: Path) -> dict[str, int]:
+    """Totals of ``run_dir/resume.jsonl``: resumes, correction records set aside and how the replays
+    matched them, a person's rows kept, torn bytes moved aside (all 0 for a run never resumed)."""
+    path = run_dir / "resume.jsonl"
+    events = [json.loads(line) for line in path.read_text().splitlines()] if path.exists() else []
+    starts = [e for e in events if e["event"] == "resume"]
+    checks = [e for e in events if e["event"] == "replay_checked"]
+    return {
+        "resumes": len(starts),
+        "set_aside": sum(e["set_aside"] for e in starts),
+        "kept": sum(e.get("kept", 0) for e in starts),
+        "torn_bytes": sum(e["torn_bytes"] for e in starts),
+        "replay_matched": sum(e["replay_matched"] for e in checks),
+        "replay_mismatched": sum(e["replay_mismatched"] for e in checks),
+    }
+
+
+def record_robot(run_dir: Path, state: Any, settings: dict[str, Any], *, resume: bool) -> None:
+    """Append what the real robot runs with this time (``SceneEnv.settings``: limits, calibration,
+    CAN port, speed, episode settings) to ``run_dir/robot.jsonl``, one line per start or resume
+    (``state``: the run's :class:`~unisteer.adapt.accounting.LoopState`), so every stretch of the
+    run names the arm's settings (a resume may change them)."""
+    line = {"event": "resume" if resume else "start", "round": state.round, "env_steps": state.env_steps,
+            "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **settings}
+    with (run_dir / "robot.jsonl").open("a") as f:
+        f.write(json.dumps(line, default=str) + "\n")

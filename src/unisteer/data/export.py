@@ -139,10 +139,9 @@ class _Run:
     """A run directory, read and checked (no file is written or modified)."""
 
     def __init__(self, run_dir: Path) -> None:
-        from unisteer.adapt.checkpoint import load_checkpoint, path_from_run
+        from unisteer.adapt.checkpoint import load_checkpoint, path_from_run, policy_fingerprint
         from unisteer.adapt.config import AdaptConfig
         from unisteer.adapt.learner import steered_policy
-        from unisteer.adapt.run import policy_fingerprint
         from unisteer.policies import FlowMatchingPolicy
         from unisteer.rl.journal import scan_journal
 

@@ -382,7 +382,7 @@ def per_run_rows(t1: dict[str, Any], out: Path) -> list[dict[str, Any]]:
 
 def base_fingerprints(t1: dict[str, Any]) -> dict[str, dict[str, list[str]]]:
     """``{task: {fingerprint: ["method/seedN", ...]}}``: which frozen base every finished Table 1
-    run ran on (``policy_sha256_before``, :func:`unisteer.adapt.run.policy_fingerprint`). A fair
+    run ran on (``policy_sha256_before``, :func:`unisteer.adapt.checkpoint.policy_fingerprint`). A fair
     comparison has one fingerprint per task."""
     out: dict[str, dict[str, list[str]]] = {}
     for t in t1["tasks"]:
