@@ -24,8 +24,6 @@ DEBT: dict[str, int] = {
     "robots/episodes.py": 588,
     "robots/piper.py": 714,
     # functions (lines, def to last line)
-    "adapt/commands.py::register": 118,
-    "adapt/config.py::AdaptConfig.__post_init__": 81,
     "data/export.py::collect": 104,
     "data/lerobot_v3.py::write_dataset": 132,
     "envs/demos.py::record_demos": 72,

@@ -387,3 +387,18 @@ def test_the_schedule_table_lists_every_schedule_and_its_steps():
     assert chunk_update_steps("sft_only", rl_updates=3, sft_updates=2) == ["sft", "sft"]
     assert chunk_update_steps("rl_only", rl_updates=2, sft_updates=5) == ["rl", "rl"]
     assert chunk_update_steps("sft_then_rl", rl_updates=2, sft_updates=0) == ["rl", "rl"]
+
+
+def test_base_eval_off_skips_the_base_s_evaluation(tmp_path, base_policy, few_eval_trials):
+    """``base_eval=False`` (a real robot's operator reaching training sooner): no base evaluation
+    is run or logged, the summary's ``initial`` is null, and the result table shows ``-`` there."""
+    from unisteer.adapt.commands import result_table
+
+    cfg = AdaptConfig(method="dsrl", total_env_steps=400, seed=0, base_eval=False, **SMALL)
+    _run(cfg, tmp_path / "r", base_policy)
+    evals = read_metrics(tmp_path / "r", "eval")
+    assert evals and all(e["eval/policy"] == "adapted" for e in evals)
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["initial"] is None and summary["final"]["eval/policy"] == "adapted"
+    table = result_table("dsrl", summary["initial"], summary["final"]).splitlines()
+    assert [row.count("| - ") for row in table[2:]] == [3, 3, 0, 0]  # the base's rows, the adapted's

@@ -235,14 +235,17 @@ MODE_LABELS = {"initial": {"mode": "z = 0", "sample": "z ~ N(0, I)"}}
 """How each evaluation mode reads for the frozen base (an adapted noise actor: its mean / a draw)."""
 
 
-def result_table(method: str, initial: dict[str, Any], final: dict[str, Any]) -> str:
+def result_table(method: str, initial: dict[str, Any] | None, final: dict[str, Any] | None) -> str:
     """The before/after table ``adapt`` and ``demo`` print: one row per policy and evaluation mode
     (the frozen base decoded from z = 0 and from z ~ N(0, I); the adapted policy's ``mode`` and
-    ``sample``), each split as ``success % [95 % Wilson interval] (successes/trials)``."""
+    ``sample``), each split as ``success % [95 % Wilson interval] (successes/trials)``; ``-`` for
+    an evaluation that did not run (``initial`` None: ``base_eval`` off)."""
     from unisteer.adapt.config import EVAL_MODES
     from unisteer.eval import wilson
 
-    def cell(rec: dict[str, Any], mode: str, split: str) -> str:
+    def cell(rec: dict[str, Any] | None, mode: str, split: str) -> str:
+        if rec is None:
+            return "-"
         k, n = rec.get(f"eval/{mode}/{split}_successes"), rec.get(f"eval/{mode}/{split}_trials")
         if k is None or not n:
             return "-"
@@ -304,12 +307,15 @@ def run_ceiling(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from unisteer.adapt.config import METHODS, AdaptConfig
-    from unisteer.human.devices import DEVICES
+    """The ``pretrain``, ``adapt`` and ``ceiling`` commands."""
+    _register_pretrain(sub)
+    _register_adapt(sub)
+    _register_ceiling(sub)
+
+
+def _register_pretrain(sub: argparse._SubParsersAction) -> None:
+    from unisteer.adapt.config import AdaptConfig
     from unisteer.policies.presets import PRESETS as POLICY_PRESETS
-    from unisteer.rl.config import DEFAULT_NOISE_BOUND
-    from unisteer.robots.scene import SCENES
-    from unisteer.robots.sim import ROBOTS
 
     p = sub.add_parser("pretrain", help="fit the frozen base policy to a task's demonstrations")
     _add_common(p)
@@ -342,6 +348,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.set_defaults(func=run_pretrain)
 
+
+def _register_adapt(sub: argparse._SubParsersAction) -> None:
+    from unisteer.adapt.config import METHODS
+
     a = sub.add_parser("adapt", help=f"adapt the frozen base policy online ({', '.join(METHODS)})")
     _add_common(a)
     a.add_argument("--method", choices=METHODS, default="unisteer")
@@ -368,6 +378,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="sync (default): updates after each chunk, in the control loop; async: a learner thread "
         "trains while the actor acts at 30 Hz real time (docs/async.md)",
     )
+    _add_robot_and_human(a)
+    a.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
+    a.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events")
+    a.set_defaults(func=run_adapt)
+
+
+def _add_robot_and_human(a: argparse.ArgumentParser) -> None:
+    """``adapt``'s robot, base policy and human options."""
+    from unisteer.human.devices import DEVICES
+    from unisteer.robots.scene import SCENES
+    from unisteer.robots.sim import ROBOTS
+
     a.add_argument(
         "--robot", choices=sorted({*ROBOTS, *SCENES}), default=None,
         help="drive the task through the robot protocol and its safety layer (sim-piper: the simulator "
@@ -397,9 +419,10 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="a takeover-device option (JSON value): a field of its config, or teleop.<field> for the "
         "speeds and the operator frame, e.g. --human-set channel=can1 --human-set teleop.max_lin_speed=0.1",
     )
-    a.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
-    a.add_argument("--tensorboard", action="store_true", help="also write TensorBoard events")
-    a.set_defaults(func=run_adapt)
+
+
+def _register_ceiling(sub: argparse._SubParsersAction) -> None:
+    from unisteer.rl.config import DEFAULT_NOISE_BOUND
 
     c = sub.add_parser(
         "ceiling",

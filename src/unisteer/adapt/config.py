@@ -110,6 +110,11 @@ class AdaptConfig:
     eval_trials: int = 20
     """Trials per evaluation, a multiple of 20 (more repeats of the 10 placements, 80/20 ID/OOD;
     fold_towel: that many consecutive trials)."""
+    base_eval: bool = True
+    """Evaluate the frozen base before any training (``eval_trials`` trials in each of the two
+    modes; on a real scene that is ``2 * eval_trials`` episodes the operator sets up). False skips
+    it, to reach training sooner: ``summary.json``'s ``initial`` is then null and the result table
+    shows no base row; a Table 1 comparison needs it."""
     eval_headline: str = "mode"
     """Which of ``EVAL_MODES`` the headline ``eval/id|ood|overall`` report (both are logged as
     ``eval/mode/...`` and ``eval/sample/...``)."""
@@ -261,8 +266,17 @@ class AdaptConfig:
     """Adapt and evaluate under the task's deployment shift."""
 
     def __post_init__(self) -> None:
+        """A one-line ``ValueError`` for any field out of its range or choices, or any combination
+        the run cannot make."""
         if isinstance(self.human, dict):
             self.human = SimulatedHumanConfig(**self.human)
+        self._check_choices()
+        self._check_counts()
+        self._check_ranges()
+        self._check_combinations()
+        self._check_takeover()
+
+    def _check_choices(self) -> None:
         checks = {
             "method": (self.method, METHODS),
             "schedule": (self.schedule, SCHEDULES),
@@ -285,10 +299,8 @@ class AdaptConfig:
         for name, (value, allowed) in checks.items():
             if value not in allowed:
                 raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
-        if self.learner == "async" and self.method not in ("dsrl", "unisteer"):
-            raise ValueError(f"learner='async' runs dsrl and unisteer only, not {self.method!r}")
-        if self.actor_obs == "cnn" and self.obs_mode != "image":
-            raise ValueError("actor_obs='cnn' reads the cameras: it needs obs_mode='image'")
+
+    def _check_counts(self) -> None:
         for name in (
             "total_env_steps",
             "episodes_per_round",
@@ -302,14 +314,6 @@ class AdaptConfig:
         for name in ("utd_ratio", "num_critics", "actor_update_every"):
             if getattr(self, name) is not None and int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be None or >= 1, got {getattr(self, name)}")
-        if not 0.0 <= self.sft_demo_fraction <= 1.0:
-            raise ValueError(f"sft_demo_fraction must be in [0, 1], got {self.sft_demo_fraction}")
-        if self.sft_demo_fraction > 0 and self.method != "unisteer":
-            raise ValueError(f"sft_demo_fraction supervises UniSteer's actor; method is {self.method!r}")
-        if not 0.0 <= self.intervention_batch_fraction <= 1.0:
-            raise ValueError(
-                f"intervention_batch_fraction must be in [0, 1], got {self.intervention_batch_fraction}"
-            )
         for name in ("warmup_episodes", "sft_updates_per_chunk", "pure_human_per_round", "project_steps",
                      "burst_updates", "regularise_steps"):
             if int(getattr(self, name)) < 0:
@@ -319,6 +323,14 @@ class AdaptConfig:
         except ValueError:
             msg = f"eval_trials must be a positive multiple of 20, got {self.eval_trials}"
             raise ValueError(msg) from None
+
+    def _check_ranges(self) -> None:
+        if not 0.0 <= self.sft_demo_fraction <= 1.0:
+            raise ValueError(f"sft_demo_fraction must be in [0, 1], got {self.sft_demo_fraction}")
+        if not 0.0 <= self.intervention_batch_fraction <= 1.0:
+            raise ValueError(
+                f"intervention_batch_fraction must be in [0, 1], got {self.intervention_batch_fraction}"
+            )
         if not 0.0 <= self.ood_fraction <= 1.0:
             raise ValueError(f"ood_fraction must be in [0, 1], got {self.ood_fraction}")
         if not self.noise_bound > 0 or not self.sft_lr > 0 or not self.dagger_lr > 0:
@@ -333,14 +345,21 @@ class AdaptConfig:
                 raise ValueError(f"target_weights must be non-negative, got {self.target_weights}")
         if self.alpha_max is not None and not self.alpha_max > 0:
             raise ValueError(f"alpha_max must be None or > 0, got {self.alpha_max}")
+        if not 0.0 < self.target_clip <= 1.0:
+            raise ValueError(f"target_clip must be in (0, 1], got {self.target_clip}")
+
+    def _check_combinations(self) -> None:
+        if self.learner == "async" and self.method not in ("dsrl", "unisteer"):
+            raise ValueError(f"learner='async' runs dsrl and unisteer only, not {self.method!r}")
+        if self.actor_obs == "cnn" and self.obs_mode != "image":
+            raise ValueError("actor_obs='cnn' reads the cameras: it needs obs_mode='image'")
+        if self.sft_demo_fraction > 0 and self.method != "unisteer":
+            raise ValueError(f"sft_demo_fraction supervises UniSteer's actor; method is {self.method!r}")
         if self.target_handling == "regularised" and self.noise_param == "tied":
             raise ValueError("target_handling='regularised' needs noise_param='full' "
                              "(use 'project' with tied)")
-        if not 0.0 < self.target_clip <= 1.0:
-            raise ValueError(f"target_clip must be in (0, 1], got {self.target_clip}")
         if self.pure_human_per_round > self.episodes_per_round:
             raise ValueError("pure_human_per_round cannot exceed episodes_per_round")
-        self._check_takeover()
 
     def _check_takeover(self) -> None:
         """``ValueError`` unless ``takeover_device``/``takeover_options`` name a device the method

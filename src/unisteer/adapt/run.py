@@ -426,7 +426,7 @@ class RunBase:
         running a reproduction in pieces); returns (and writes) ``summary.json``."""
         cfg, st = self.cfg, self.state
         t0 = time.perf_counter()
-        if st.round == 0 and st.episodes == 0:
+        if st.round == 0 and st.episodes == 0 and cfg.base_eval:
             self._evaluate(t0, base=True)
         if st.eval_due:  # a scene paused before the last round's evaluation
             self._evaluate(t0)
@@ -466,13 +466,14 @@ class RunBase:
     def finish(self) -> dict[str, Any]:
         """Write ``summary.json``: first and last evaluation, budget used, the frozen-policy check."""
         evals = read_metrics(self.run_dir, "eval")
+        base = [e for e in evals if e.get("eval/policy") == "base"]
         rounds = read_metrics(self.run_dir, "round")
         after = self.steered.policy.fingerprint()
         summary = {
             "config": self.cfg.to_dict(),
             "policy_dir": path_in_run(self.policy_dir, self.run_dir),  # relative to the run dir
             **self._base_record(),
-            "initial": evals[0] if evals else None,
+            "initial": base[0] if base else None,  # none when base_eval is off
             "final": evals[-1] if evals else None,
             "env_steps": self.state.env_steps,
             "rounds": self.state.round,

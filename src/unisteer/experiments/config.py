@@ -46,6 +46,7 @@ SHARED_FIELDS: frozenset[str] = frozenset(
         "ood_fraction",
         "eval_every_rounds",
         "eval_trials",
+        "base_eval",
         "eval_headline",
         "sac_preset",
         "noise_bound",
