@@ -38,7 +38,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from machine import machine_info, machine_line  # noqa: E402  (beside this script)
-from unisteer.adapt.run import policy_fingerprint  # noqa: E402
+from unisteer.adapt.checkpoint import policy_fingerprint  # noqa: E402
 from unisteer.adapt.steered import SteeredPolicy  # noqa: E402
 from unisteer.flow import project_to_bound, regularised_target  # noqa: E402
 from unisteer.policies import FlowMatchingPolicy  # noqa: E402

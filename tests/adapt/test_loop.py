@@ -345,7 +345,7 @@ def test_bad_config_raises(bad):
 
 def test_dagger_fine_tunes_a_copy_on_pure_human_rounds(tmp_path, base_policy, no_evaluation):
     from unisteer.adapt import DAgger
-    from unisteer.adapt.run import policy_fingerprint
+    from unisteer.adapt.checkpoint import policy_fingerprint
 
     cfg = AdaptConfig(method="dagger", total_env_steps=10_000, dagger_steps_per_round=50, **NO_EVAL)
     run = DAgger(cfg, tmp_path / "dg", policy=base_policy, progress=False)
