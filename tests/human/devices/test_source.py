@@ -185,3 +185,29 @@ def test_a_takeover_moves_the_task_tcp_as_commanded():
     assert obs["state"][6] < 0.5  # the gripper closed
     assert human.intervene(env, obs, np.tile(obs["state"][:7], (16, 1))).reason == "handback"
     env.close()
+
+
+@pytest.mark.parametrize("name", sorted(DEVICES))
+def test_every_device_tells_the_operator_how_to_take_over_and_hand_back(name):
+    lines = TeleopHuman(make_device(name)).legend()
+    assert lines[0] == f"takeover device {name}:"
+    text = " ".join(lines).lower()
+    assert "take over" in text and "hand back" in text and "gripper" in text
+
+
+def test_the_keyboard_legend_follows_its_key_map():
+    from unisteer.human.devices.keyboard import KeyMap, keymap_legend
+
+    remapped = KeyMap(moves={"t": (2, 1.0), "g": (2, -1.0)}, close_key="n", open_key="m", toggle_key="b")
+    lines = keymap_legend(remapped)
+    assert "t: +z, g: -z" in lines and "n: close the gripper, m: open it" in lines
+    assert not any("+x" in line for line in lines)  # an axis without keys is left out
+    assert lines[-1].startswith("b: toggle")
+
+
+def test_the_legend_is_printed_once_when_the_device_opens(capsys):
+    human = TeleopHuman(Recorded([]), horizon=4)
+    human.begin_episode(None)
+    human.begin_episode(None)
+    out = capsys.readouterr().out
+    assert out.count("takeover device recorded:") == 1 and "(this device has no legend)" in out

@@ -66,6 +66,16 @@ class Gamepad:
         self.buttons: set[int] = set()
         self.hat_value: tuple[int, int] = (0, 0)
 
+    def legend(self) -> list[str]:
+        """The operator's legend: the deadman, the sticks and hat, the gripper buttons (pygame's
+        indices, as configured)."""
+        c = self.config
+        return [f"take over: hold button {c.deadman_button} (the deadman, RB on an Xbox pad); "
+                "hand back: release it",
+                f"left stick: x (axis {c.x_axis[0]}) and y (axis {c.y_axis[0]}); right stick: z (axis "
+                f"{c.z_axis[0]}) and yaw (axis {c.yaw_axis[0]}); d-pad {c.hat}: pitch and roll",
+                f"button {c.close_button}: close the gripper, button {c.open_button}: open it"]
+
     def open(self) -> None:
         pg = start_pygame(joystick=True)
         count = pg.joystick.get_count()

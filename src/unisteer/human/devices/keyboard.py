@@ -63,6 +63,22 @@ class KeyMap:
             raise ValueError(f"KeyMap.moves: index must be 0..5 and sign +-1, got {bad}")
 
 
+def keymap_legend(km: KeyMap) -> list[str]:
+    """The operator's key legend of ``km``, one line per command: how to take over and hand back,
+    then each axis's keys (``"w / up: +x, s / down: -x"``), the gripper's and the toggle's."""
+    axes = ("x", "y", "z", "roll", "pitch", "yaw")
+    lines = ["take over: hold a movement key (or press the toggle); hand back: release every key "
+             "(toggle off)"]
+    for i, axis in enumerate(axes):
+        plus = " / ".join(k for k, (j, sign) in km.moves.items() if j == i and sign > 0)
+        minus = " / ".join(k for k, (j, sign) in km.moves.items() if j == i and sign < 0)
+        if plus or minus:
+            lines.append(f"{plus or '-'}: +{axis}, {minus or '-'}: -{axis}")
+    lines.append(f"{km.close_key}: close the gripper, {km.open_key}: open it")
+    lines.append(f"{km.toggle_key}: toggle control (keep it with no key held)")
+    return lines
+
+
 class KeyState:
     """Pressed keys fed by a backend's callbacks (any thread) -> a :class:`Command` per boundary."""
 
@@ -131,6 +147,10 @@ class Keyboard:
         self.keys = KeyState(self.config.keymap)
         self._listener: Any = None
 
+    def legend(self) -> list[str]:
+        """The key legend (:func:`keymap_legend`)."""
+        return keymap_legend(self.config.keymap)
+
     def open(self) -> None:
         try:
             from pynput import keyboard
@@ -165,6 +185,11 @@ class PygameKeyboard:
         self.config = config or KeyboardConfig()
         self.keys = KeyState(self.config.keymap)
         self._pg: Any = None
+
+    def legend(self) -> list[str]:
+        """The key legend (:func:`keymap_legend`), typed into the pygame window."""
+        return ["keys go to the 'unisteer takeover keyboard' window: keep it focused",
+                *keymap_legend(self.config.keymap)]
 
     def open(self) -> None:
         pg = start_pygame(joystick=False)

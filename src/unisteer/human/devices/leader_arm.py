@@ -126,6 +126,13 @@ class LeaderArm:
         self._opened_at = float("inf")
 
     # ------------------------------------------------------------------ connection
+    def legend(self) -> list[str]:
+        """The operator's legend: move the leader to take over, hold it still to hand back."""
+        c = self.config
+        return [f"take over: move the leader arm (more than {1000 * c.engage_distance:g} mm or "
+                f"{c.engage_angle:g} rad, or its gripper); the follower copies its motion from there",
+                f"hand back: hold the leader still for {c.release_chunks} chunk boundaries"]
+
     def open(self) -> None:
         try:
             from piper_sdk import C_PiperInterface_V2

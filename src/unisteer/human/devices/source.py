@@ -14,7 +14,9 @@ and decides:
 The gripper target starts, at a takeover, from the policy's proposed chunk (``proposed[0, 6]``: the
 human does not drop what the policy holds) or, in a pure episode, from the measured openness, and
 follows the device's gripper commands after that. The device is opened at the first episode, so
-building the source (``make_source``) neither blocks nor needs the hardware.
+building the source (``make_source``) neither blocks nor needs the hardware; when it opens, its key
+legend (:meth:`TeleopHuman.legend`) is printed for the operator (``tqdm.write``: a progress bar
+does not overwrite it).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from dataclasses import asdict
 from typing import Any
 
 import numpy as np
+from tqdm.auto import tqdm
 
 from unisteer.human.base import Decision
 from unisteer.human.devices.command import (
@@ -64,10 +67,19 @@ class TeleopHuman:
     def begin_round(self, round_index: int) -> None:  # noqa: ARG002
         self.round_counts = Counter()
 
+    def legend(self) -> list[str]:
+        """How the operator drives the device: its ``legend()`` lines (every built-in device has
+        one), under a line naming it."""
+        name = getattr(self.device, "name", type(self.device).__name__)
+        own = self.device.legend() if hasattr(self.device, "legend") else ["(this device has no legend)"]
+        return [f"takeover device {name}:", *(f"  {line}" for line in own)]
+
     def begin_episode(self, env: Any, *, pure: bool = False) -> None:  # noqa: ARG002
         if not self.opened:
             self.device.open()
             self.opened = True
+            for line in self.legend():
+                tqdm.write(line)
         self.pure = pure
         self._reset_episode()
 

@@ -63,6 +63,13 @@ class SpaceMouse:
         self.config = config or SpaceMouseConfig()
         self._dev: Any = None
 
+    def legend(self) -> list[str]:
+        """The operator's legend: push or twist the cap to take over, the gripper buttons."""
+        c = self.config
+        return ["take over: push or twist the cap (or hold a gripper button); hand back: let go",
+                "the cap: x right, y away from you, z up; twist about them for roll, pitch, yaw",
+                f"button {c.close_button}: close the gripper, button {c.open_button}: open it"]
+
     def open(self) -> None:
         if not hidapi_available():
             raise UserError(f"spacemouse: the system hidapi library is missing ({HIDAPI_HINT})")
