@@ -81,9 +81,15 @@ def _merged(options: dict[str, Any], name: str) -> dict[str, Any]:
 
 
 def _camera(source: Any, size: int):
-    from unisteer.robots.cameras import FakeCamera, OpenCVCamera
+    """A camera by its ``cameras.*`` option: ``"fake"``, a video file (read directly), or a
+    device (an index or a ``/dev/`` path: read on a grab thread, :class:`GrabbedCamera`)."""
+    from unisteer.robots.cameras import FakeCamera, GrabbedCamera, OpenCVCamera
 
-    return FakeCamera(size=size) if source == "fake" else OpenCVCamera(source, size=size)
+    if source == "fake":
+        return FakeCamera(size=size)
+    camera = OpenCVCamera(source, size=size)
+    live = isinstance(source, int) or str(source).startswith("/dev/")
+    return GrabbedCamera(camera, name=f"camera {source!r}") if live else camera
 
 
 UNCALIBRATED = ("the Piper is not calibrated: lead it through `unisteer robot calibrate --out "
