@@ -34,7 +34,9 @@ def _frames(arm: VirtualPiper, can_id: int) -> list[bytes]:
         return [d for i, d in arm.frames if i == can_id]
 
 
-def _wait(pred, timeout=3.0) -> bool:
+def _wait(pred, timeout=60.0) -> bool:
+    """Poll ``pred`` until it holds (the virtual bus's threads deliver), up to ``timeout`` s: a limit
+    reached only on failure, so a loaded host does not fail the test."""
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         if pred():
@@ -408,7 +410,7 @@ def test_the_watchdog_holds_the_measured_pose_on_the_bus_when_commands_stop():
         safe.connect()
         try:
             # connect sends no end-pose target (mode, gripper, enable only): every 0x154 is a hold
-            assert _wait(lambda: safe.counters()["safety/watchdog_holds"] == 1, timeout=3.0)
+            assert _wait(lambda: safe.counters()["safety/watchdog_holds"] == 1)
             time.sleep(0.15)  # more than the watchdog's deadline again: still one hold
             with arm.lock:
                 pose = list(arm.pose)

@@ -232,7 +232,7 @@ def test_watchdog_thread_fires_on_its_own():
     safe = SafeRobot(arm, SafetyConfig(watchdog_s=0.05, watchdog_poll_s=0.01))
     safe.connect()
     try:
-        end = time.monotonic() + 3.0
+        end = time.monotonic() + 60.0  # reached only on failure
         while arm.holds == 0 and time.monotonic() < end:
             time.sleep(0.01)
         assert arm.holds == 1

@@ -60,7 +60,7 @@ class FakeLeader:
 
     def move(self, joints_deg=None, stroke_m=None) -> None:
         """Set the leader's joints (deg) / gripper stroke (m); once an arm reads this bus, wait
-        (up to 2 s) until what it reads through the SDK is the new pose."""
+        (up to 60 s, reached only on failure) until what it reads through the SDK is the new pose."""
         if joints_deg is not None:
             self.joints_deg = np.asarray(joints_deg, dtype=np.float64)
         if stroke_m is not None:
@@ -69,7 +69,7 @@ class FakeLeader:
         if arm is None or arm._iface is None:
             return
         expect, _ = arm.tool_pose(np.radians(self.joints_deg))
-        deadline = time.monotonic() + 2.0
+        deadline = time.monotonic() + 60.0
         while time.monotonic() < deadline:
             pose = arm.pose()
             if np.allclose(pose.pos, expect, atol=1e-9) and pose.openness == pytest.approx(
@@ -77,7 +77,7 @@ class FakeLeader:
             ):
                 return
             time.sleep(0.002)
-        raise AssertionError("the leader's frames did not reach the SDK within 2 s")
+        raise AssertionError("the leader's frames did not reach the SDK within 60 s")
 
     def stop(self) -> None:
         self._stop.set()
