@@ -27,7 +27,6 @@ DEBT: dict[str, int] = {
     "data/export.py::collect": 104,
     "data/lerobot_v3.py::write_dataset": 132,
     "envs/demos.py::record_demos": 72,
-    "eval/protocol.py::evaluate": 62,
     "experiments/plots.py::plot_success_curves": 69,
     "experiments/tables.py::table1": 70,
     "flow/bounded.py::regularised_target": 64,

@@ -200,18 +200,27 @@ def evaluate(
     out = Path(video_dir) if video_dir is not None else None
     if out is not None:
         out.mkdir(parents=True, exist_ok=True)
-    for k, trial in enumerate(tqdm(trials, desc=f"eval {task}", disable=not progress)):
-        told = {**about, "trial": k + 1, "trials": len(trials)} if about else None
-        record, stop = _run_trial(env, agent, trial, out, told)
-        for _ in range(MAX_RERUNS):
-            if stop is None:
-                break
-            report.interrupted.append({"trial": trial.index, "stop": stop})
-            record, stop = _run_trial(env, agent, trial, out, told)
-        report.trials.append(record)
-    if own:
-        env.close()
+    try:
+        for k, trial in enumerate(tqdm(trials, desc=f"eval {task}", disable=not progress)):
+            told = {**about, "trial": k + 1, "trials": len(trials)} if about else None
+            report.trials.append(_trial_with_reruns(env, agent, trial, out, told, report))
+    finally:
+        if own:
+            env.close()
     return report
+
+
+def _trial_with_reruns(env: Any, agent: Agent, trial: Trial, out: Path | None, told: dict[str, Any] | None,
+                       report: EvalReport) -> TrialRecord:
+    """One trial's record; a trial a robot stop ended is run again (up to :data:`MAX_RERUNS`
+    times), each interruption noted in ``report.interrupted``."""
+    record, stop = _run_trial(env, agent, trial, out, told)
+    for _ in range(MAX_RERUNS):
+        if stop is None:
+            break
+        report.interrupted.append({"trial": trial.index, "stop": stop})
+        record, stop = _run_trial(env, agent, trial, out, told)
+    return record
 
 
 def _run_trial(env: GripperTaskEnv, agent: Agent, trial: Trial, video_dir: Path | None,
