@@ -190,7 +190,9 @@ class AdaptConfig:
     """UniSteer, state mode: fraction of every SFT batch drawn from the base's warm-up
     demonstrations (the 30 the DAgger variants also train on), inverted into noise targets exactly
     as corrections are, one every ``execute_steps`` steps; 0 supervises the corrections only (the
-    paper). SFT then starts with the first update, before any correction."""
+    paper). SFT then starts with the first update, before any correction. Measured at Table 1's
+    budget: 0.25 lowers success by 35 points over 5 paired seeds (docs/results/curves-v2/RUN.md,
+    "Supervising the warm-up demonstrations too"), so the default stays 0."""
     sft_updates_per_chunk: int = 20
     """SFT steps per executed chunk once the demo buffer is non-empty. 20 = the presets' UTD: one
     SFT step per SAC update, Algorithm 1's pairing (measured: 2 per chunk, against 20 SAC steps,
