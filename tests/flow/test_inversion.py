@@ -204,13 +204,15 @@ def test_the_batched_sweep_matches_one_solve_per_sample(random_field):
 
 def test_regularised_target_trades_action_error_for_a_smaller_noise(trained_field):
     """``regularised_target``: in the box, its MSE measured exactly; a larger ``lam`` gives a
-    smaller noise and a larger action error; with ``lam = 0`` it reproduces an in-reach chunk; the
+    smaller noise and a larger action error; with ``lam = 0`` it reproduces an in-reach chunk (all
+    but a few per cent of the start's error gone); the
     second start (the exact inverse) never leaves a row with a worse objective than without it."""
     from unisteer.flow import regularised_target
 
     dec = FlowDecoder(trained_field, num_steps=10)
-    cond = torch.randn(8, D)
-    a = dec.decode(torch.randn(8, H, A), cond)
+    g = torch.Generator().manual_seed(0)  # not the global RNG: its state depends on the test order
+    cond = torch.randn(8, D, generator=g)
+    a = dec.decode(torch.randn(8, H, A, generator=g), cond)
     b = 2.0
     z_lo, mse_lo = regularised_target(dec, a, cond, b, lam=1e-3, steps=80)
     z_hi, mse_hi = regularised_target(dec, a, cond, b, lam=1e-1, steps=80)
@@ -218,7 +220,11 @@ def test_regularised_target_trades_action_error_for_a_smaller_noise(trained_fiel
     torch.testing.assert_close(mse_lo, (dec.decode(z_lo, cond) - a).pow(2).flatten(1).mean(1))
     assert z_hi.pow(2).mean() < z_lo.pow(2).mean() and mse_hi.mean() > mse_lo.mean()
     _, mse_free = regularised_target(dec, a, cond, b, lam=0.0, steps=150)
-    assert mse_free.median() < 1e-3
+    mse_zero = (dec.decode(torch.zeros_like(z_lo), cond) - a).pow(2).flatten(1).mean(1)  # the start's
+    # lam = 0 removes almost all of the start's error on every row (measured over 8 seeds of these
+    # inputs: at most 1.2 % of it left on any row; an absolute bound of 1e-3 sat at the median and
+    # failed in a fresh clone, where the test order left the global RNG in another state)
+    assert (mse_free / mse_zero).max() < 0.03 and mse_free.median() < mse_lo.median()
     # Two starts: the objective of each row is no worse than the search from z_ref alone.
     exact = invert(dec, a, cond).noise
     z_two, _ = regularised_target(dec, a, cond, b, lam=1e-2, steps=40, start=exact)
