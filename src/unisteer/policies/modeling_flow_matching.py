@@ -29,9 +29,9 @@ from pathlib import Path
 import torch
 from torch import nn
 
+import unisteer.policies.checkpoint as checkpoint
 from unisteer.flow import FlowDecoder, paper_time_grid
 from unisteer.nets import ImageEncoder
-from unisteer.policies import checkpoint
 from unisteer.policies._checks import as_tensor, check_uint8_images
 from unisteer.policies.configuration_flow_matching import FlowMatchingPolicyConfig
 from unisteer.policies.generator import state_fingerprint
